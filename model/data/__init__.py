@@ -1,0 +1,1 @@
+"""Multi-view data: synthetic renders, real-dataset loaders, the crop path and collation."""

@@ -1,0 +1,1 @@
+"""Rotations, cameras and Procrustes alignment: the one set of conventions used everywhere."""
