@@ -43,14 +43,17 @@ def rot6d_hmr2_to_spin(x: torch.Tensor) -> torch.Tensor:
 
 def axis_angle_to_matrix(aa: torch.Tensor) -> torch.Tensor:
     """(..., 3) axis-angle (radians) -> (..., 3, 3) rotation matrices (Rodrigues)."""
-    return roma.rotvec_to_rotmat(aa)
+    out: torch.Tensor = roma.rotvec_to_rotmat(aa)
+    return out
 
 
 def matrix_to_axis_angle(rotmat: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotation matrices -> (..., 3) axis-angle, angle in [0, pi]."""
-    return roma.rotmat_to_rotvec(rotmat)
+    out: torch.Tensor = roma.rotmat_to_rotvec(rotmat)
+    return out
 
 
 def orthonormalize(rotmat: torch.Tensor) -> torch.Tensor:
     """Project (..., 3, 3) near-rotations onto SO(3) (special Procrustes)."""
-    return roma.special_procrustes(rotmat)
+    out: torch.Tensor = roma.special_procrustes(rotmat)
+    return out
