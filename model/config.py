@@ -5,7 +5,7 @@ Configs are saved inside every checkpoint (`to_dict` / `from_dict`) so a checkpo
 its own model. Sections are owned by the package that reads them.
 """
 
-from dataclasses import asdict, fields, is_dataclass
+from dataclasses import asdict, dataclass, fields, is_dataclass
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -31,3 +31,57 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
             value = tuple(value)
         kwargs[key] = value
     return cls(**kwargs)
+
+
+# --- Training and evaluation (owner: model/training, model/evaluation, model/losses.py) ---
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights; the reductions are U-HMR's means (reference §5), not HMR2.0's sums."""
+
+    keypoints_3d: float = 0.05  # L1 on pelvis-centred H36M-17 joints per view, metres
+    keypoints_2d: float = 0.01  # L1 on reprojected joints, normalised crop coordinates
+    global_orient: float = 0.001  # MSE on each view's root rotation matrix
+    body_pose: float = 0.001  # MSE on the 23 body-joint rotation matrices
+    betas: float = 0.0005  # MSE on the 10 shape coefficients
+    adversarial: float = 0.0  # LSGAN prior (generator term and discriminator loss); 0 = off
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser, schedule, view sampling, data and bookkeeping of `uhmr train`."""
+
+    train_data: str = "data/synth/train"  # directory written by `uhmr synth`
+    val_data: str = ""  # directory for validation; "" = no validation
+    mocap_prior: str = ""  # cmu_mocap.npz for the discriminator; "" = synthetic pose prior
+    lr: float = 1e-5  # AdamW learning rate (paper)
+    weight_decay: float = 1e-4  # AdamW weight decay (paper)
+    adam_betas: tuple[float, float] = (0.9, 0.999)  # AdamW betas (paper)
+    warmup_steps: int = 0  # linear warm-up from 0; the official code has none
+    schedule: str = "constant"  # "constant" (official) or "cosine" decay to 0 at max_steps
+    grad_clip_norm: float = 0.0  # clip the generator's gradient norm; 0 = off (official)
+    batch_size: int = 24  # multi-view samples per step over all ranks (official: 24 for ViT)
+    min_views: int = 1  # each sample draws its view count uniformly from min..max_views
+    max_views: int = 4  # (the official random-view training draws from 1..4)
+    max_steps: int = 100_000  # optimiser steps
+    log_every: int = 20  # steps between metrics-log lines
+    checkpoint_every: int = 500  # steps between resumable training states
+    val_every: int = 1000  # steps between validations (and best-checkpoint updates)
+    val_views: tuple[int, ...] = (1, 4)  # view counts validated; best = lowest mean MPJPE
+    val_samples: int = 256  # validation samples per view count (from the start of val_data)
+    num_workers: int = 0  # DataLoader worker processes per rank
+    seed: int = 0  # model init, data order and view choice
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """`uhmr eval`: which view counts, and the metric conventions (reference §7)."""
+
+    views: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7, 8)  # view counts to report
+    pck_threshold_mm: float = 150.0  # PCK threshold
+    auc_max_mm: float = 150.0  # AUC integrates PCK over 0..auc_max_mm
+    auc_step_mm: float = 5.0  # in steps of this size
+    batch_size: int = 16  # samples per forward pass
+    max_samples: int = 0  # evaluate only the first N samples; 0 = all
+    seed: int = 0  # which of a sample's views make up each view count
