@@ -85,3 +85,21 @@ class EvalConfig:
     batch_size: int = 16  # samples per forward pass
     max_samples: int = 0  # evaluate only the first N samples; 0 = all
     seed: int = 0  # which of a sample's views make up each view count
+
+
+# --- Real datasets (owner: model/data/datasets) ---
+
+
+@dataclass(frozen=True)
+class RealDataConfig:
+    """Human3.6M, MPI-INF-3DHP or TotalCapture in the official record format (README)."""
+
+    name: str = "h36m"  # h36m | mpii3d | totalcapture
+    root: str = "data/mocap"  # holds <source>/annot/*.pkl and <source>/images.zip or images/
+    split: str = "train"  # train (SMPL GT, training subsampling) | validation
+    views: tuple[int, ...] = (0, 1, 2, 3)  # view slots per sample, in this order
+    crop_size: int = 256  # side of the square crop fed to the network, pixels
+    image_format: str = "auto"  # zip | folder | auto (zip when <source>/images.zip exists)
+    with_damaged: bool = False  # Human3.6M: keep S9 Greeting-2, SittingDown-2, Waiting-1
+    every: int = 0  # keep every n-th complete view group; 0 = the official rate of the split
+    annot_file: str = ""  # annotation pickle in <source>/annot/; "" = the official name
