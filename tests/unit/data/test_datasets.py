@@ -186,3 +186,20 @@ def test_no_module_level_cv2_import() -> None:
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
             assert not any(n.split(".")[0] == "cv2" for n in names), path
+
+
+def test_axis_angle_smpl_records_read_as_rotation_matrices() -> None:
+    import cv2
+
+    cfg = _config("h36m", "train")
+    reference = build_dataset(cfg)[0]
+    records = pickle.loads((ROOT / "h36m" / "annot" / SPECS["h36m"].annot_files["train"])
+                           .read_bytes())
+    for rec in records:
+        rec["body_pose"] = np.stack([cv2.Rodrigues(r.astype(np.float64))[0][:, 0]
+                                     for r in rec["body_pose"]]).reshape(69)
+        rec["global_orient"] = cv2.Rodrigues(rec["global_orient"][0].astype(np.float64))[0]
+    sample = MultiViewRecordDataset(SPECS["h36m"], cfg, records=records)[0]
+    torch.testing.assert_close(sample.gt_body_pose, reference.gt_body_pose, atol=1e-5, rtol=0)
+    torch.testing.assert_close(sample.gt_global_orient, reference.gt_global_orient,
+                               atol=1e-5, rtol=0)
