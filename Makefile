@@ -23,5 +23,10 @@ test: $(STAMP)
 serve: $(STAMP)
 	$(BIN)/uvicorn service.app:create_app --factory --host $(HOST) --port $(PORT)
 
+# Builds the CPU image with podman, runs it and sends one /reconstruct (docker/verify.sh).
+# Needs rootful podman; kept out of `make test`.
+image-test:
+	bash docker/verify.sh
+
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,121 @@
+# U-HMR service under Docker Compose (see the README's "Deployment" section).
+#
+#   docker compose up -d                              one CPU replica on :8000
+#   docker compose --profile gpu up -d uhmr-gpu       one CUDA replica on :8001 (NVIDIA host)
+#   UHMR_REPLICAS=4 docker compose --profile scale up -d lb
+#                                                     N CPU replicas behind nginx on :8080
+#
+# Settings are the service's UHMR_* variables. The optional ones are listed without a value:
+# Compose passes them through only when they are set in the shell or in an env file, so the
+# image's defaults (embedded body, demo checkpoint) apply otherwise. User-supplied SMPL files and
+# official checkpoints go into ${UHMR_MODELS_DIR:-./models} on the host, mounted read-only at
+# /models, e.g. UHMR_SMPL_FILE=/models/SMPL_NEUTRAL.pkl.
+name: uhmr
+
+x-uhmr-environment: &uhmr-environment
+  # model (paths are inside the container: /models is the read-only mount below)
+  UHMR_CHECKPOINT:
+  UHMR_OFFICIAL_CHECKPOINT:
+  UHMR_SMPL_FILE:
+  UHMR_NETWORK_CONFIG:
+  UHMR_DEVICE:
+  UHMR_TORCH_THREADS:
+  UHMR_DETECTOR:
+  UHMR_WARMUP:
+  # limits (raising UHMR_MAX_REQUEST_BYTES or UHMR_REQUEST_TIMEOUT_S: edit docker/nginx.conf too)
+  UHMR_MAX_VIEWS:
+  UHMR_MAX_FILE_BYTES:
+  UHMR_MAX_REQUEST_BYTES:
+  UHMR_MAX_IMAGE_PIXELS:
+  UHMR_MAX_BOXES_BYTES:
+  # batching and admission
+  UHMR_MAX_BATCH_VIEWS:
+  UHMR_MAX_BATCH_DELAY_MS:
+  UHMR_MAX_QUEUED_VIEWS:
+  UHMR_REQUEST_TIMEOUT_S:
+  UHMR_RETRY_AFTER_S:
+  UHMR_PREPARE_THREADS:
+  # access
+  UHMR_API_KEYS:
+
+x-uhmr-service: &uhmr-service
+  image: uhmr-service:cpu
+  build:
+    context: .
+    dockerfile: docker/Dockerfile
+  environment: *uhmr-environment
+  volumes:
+    - ${UHMR_MODELS_DIR:-./models}:/models:ro
+  # Same probe as the image's HEALTHCHECK. start_period covers model load and warm-up: failures
+  # inside it do not count, and the first success ends it, so a generous value costs nothing.
+  healthcheck:
+    test:
+      - CMD
+      - python
+      - -c
+      - "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/ready', timeout=4)"
+    interval: 10s
+    timeout: 5s
+    retries: 3
+    start_period: 120s
+  restart: unless-stopped
+  # uvicorn finishes in-flight requests on SIGTERM before the model is released.
+  stop_grace_period: 30s
+
+services:
+  uhmr:
+    <<: *uhmr-service
+    ports:
+      - "${UHMR_PORT:-8000}:8000"
+
+  uhmr-gpu:
+    <<: *uhmr-service
+    profiles: [gpu]
+    image: uhmr-service:cuda
+    build:
+      context: .
+      dockerfile: docker/Dockerfile
+      args:
+        TORCH_INDEX_URL: ${UHMR_TORCH_CUDA_INDEX_URL:-https://download.pytorch.org/whl/cu128}
+        TORCH_VERSION: ${UHMR_TORCH_CUDA_VERSION:-2.13.0+cu128}
+    environment:
+      <<: *uhmr-environment
+      UHMR_DEVICE: cuda
+      NVIDIA_DRIVER_CAPABILITIES: compute,utility
+    ports:
+      - "${UHMR_GPU_PORT:-8001}:8000"
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+
+  uhmr-replica:
+    <<: *uhmr-service
+    profiles: [scale]
+    # No published port: reached only through lb. Each replica gets its own CPU share; the
+    # image's entrypoint sizes torch's threads to it (no oversubscription across replicas).
+    deploy:
+      replicas: ${UHMR_REPLICAS:-2}
+      resources:
+        limits:
+          cpus: "${UHMR_REPLICA_CPUS:-1}"
+
+  lb:
+    profiles: [scale]
+    image: nginx:1.27-alpine
+    volumes:
+      - ./docker/nginx.conf:/etc/nginx/nginx.conf:ro
+    ports:
+      - "${UHMR_LB_PORT:-8080}:8080"
+    depends_on:
+      uhmr-replica:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8080/lb-health"]
+      interval: 10s
+      timeout: 3s
+      retries: 3
+    restart: unless-stopped

@@ -1,0 +1,233 @@
+"""The container files agree with each other and with the service's settings (no podman needed).
+
+docker/verify.sh (`make image-test`) builds and runs the image; these tests catch the drift that
+breaks a deployment silently: a health probe on the wrong port, an nginx body cap below the
+service's, a compose variable the service does not read.
+"""
+
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from service.schemas import ReconstructResponse
+from service.settings import Settings
+
+REPO = Path(__file__).resolve().parents[3]
+DOCKER = REPO / "docker"
+CONTAINER_PORT = 8000
+
+sys.path.insert(0, str(DOCKER))
+from check_answer import AnswerError, check_answer  # noqa: E402
+
+sys.path.remove(str(DOCKER))
+
+
+def _dockerfile() -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) pairs, continuation lines joined, comments dropped."""
+    lines: list[tuple[str, str]] = []
+    pending = ""
+    for raw in (DOCKER / "Dockerfile").read_text().splitlines():
+        line = raw.strip()
+        if not pending and (not line or line.startswith("#")):
+            continue
+        if line.startswith("#"):
+            continue
+        pending = f"{pending} {line}" if pending else line
+        if pending.endswith("\\"):
+            pending = pending[:-1]
+            continue
+        word, _, rest = pending.partition(" ")
+        lines.append((word.upper(), rest.strip()))
+        pending = ""
+    return lines
+
+
+def _instructions(name: str) -> list[str]:
+    return [rest for word, rest in _dockerfile() if word == name]
+
+
+def _compose() -> dict[str, Any]:
+    with open(REPO / "docker-compose.yml", encoding="utf-8") as f:
+        data: dict[str, Any] = yaml.safe_load(f)
+    return data
+
+
+def _nginx_directive(name: str) -> list[str]:
+    text = (DOCKER / "nginx.conf").read_text()
+    return re.findall(rf"^\s*{name}\s+([^;]+);", text, flags=re.MULTILINE)
+
+
+def _seconds(value: str) -> float:
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)(ms|s|m)?", value.strip())
+    assert match, value
+    scale = {"ms": 0.001, "s": 1.0, "m": 60.0, None: 1.0}[match.group(2)]
+    return float(match.group(1)) * scale
+
+
+def _bytes(value: str) -> int:
+    match = re.fullmatch(r"(\d+)([kKmMgG])?", value.strip())
+    assert match, value
+    scale = {"k": 1024, "m": 1024**2, "g": 1024**3, None: 1}[
+        match.group(2).lower() if match.group(2) else None]
+    return int(match.group(1)) * scale
+
+
+def _default(field: str) -> Any:
+    return Settings.model_fields[field].default
+
+
+def test_cmd_runs_one_uvicorn_process_of_the_factory() -> None:
+    (cmd,) = _instructions("CMD")
+    argv = json.loads(cmd)  # exec form, so SIGTERM reaches uvicorn
+    assert argv[0] == "uvicorn"
+    assert "service.app:create_app" in argv and "--factory" in argv
+    assert argv[argv.index("--port") + 1] == str(CONTAINER_PORT)
+    assert argv[argv.index("--workers") + 1] == "1"
+    (entrypoint,) = _instructions("ENTRYPOINT")
+    assert json.loads(entrypoint) == ["/usr/local/bin/uhmr-entrypoint"]
+    assert _instructions("EXPOSE") == [str(CONTAINER_PORT)]
+
+
+def test_image_is_multi_stage_non_root_with_the_cpu_torch_index() -> None:
+    froms = _instructions("FROM")
+    assert len(froms) >= 2
+    assert all(f.startswith("${PYTHON_IMAGE}") for f in froms)
+    args = dict(a.split("=", 1) for a in _instructions("ARG") if "=" in a)
+    assert args["PYTHON_IMAGE"].startswith("python:3.11-slim")
+    assert args["TORCH_INDEX_URL"] == "https://download.pytorch.org/whl/cpu"
+    assert args["TORCH_VERSION"].endswith("+cpu")
+    (user,) = _instructions("USER")
+    assert user.split(":")[0] not in ("0", "root")
+    installs = " ".join(r for w, r in _dockerfile() if w == "RUN" and "pip install" in r)
+    assert "[dev]" not in installs and "-e " not in installs
+
+
+def _healthcheck_probe() -> tuple[dict[str, str], list[str]]:
+    (hc,) = _instructions("HEALTHCHECK")
+    options, _, cmd = hc.partition(" CMD ")
+    flags = dict(o.lstrip("-").split("=", 1) for o in shlex.split(options))
+    return flags, json.loads(cmd)
+
+
+def test_healthchecks_probe_ready_with_python_on_the_served_port() -> None:
+    flags, probe = _healthcheck_probe()
+    assert probe[0] == "python" and "curl" not in " ".join(probe)
+    url = f"http://127.0.0.1:{CONTAINER_PORT}/ready"
+    assert url in probe[-1]
+    service = _compose()["services"]["uhmr"]
+    hc = service["healthcheck"]
+    assert hc["test"] == ["CMD", *probe]
+    assert _seconds(hc["start_period"]) == _seconds(flags["start-period"])
+    # model load + warm-up of the demo network takes seconds on a laptop CPU; an official
+    # ViT-Large checkpoint on a throttled CPU can take a minute.
+    assert _seconds(hc["start_period"]) >= 60
+    assert _seconds(hc["timeout"]) < _seconds(hc["interval"])
+
+
+def test_compose_services_profiles_ports_and_restart() -> None:
+    services = _compose()["services"]
+    assert set(services) == {"uhmr", "uhmr-gpu", "uhmr-replica", "lb"}
+    assert "profiles" not in services["uhmr"]
+    assert services["uhmr-gpu"]["profiles"] == ["gpu"]
+    assert services["uhmr-replica"]["profiles"] == services["lb"]["profiles"] == ["scale"]
+    for name, service in services.items():
+        assert service["restart"] in ("unless-stopped", "always"), name
+    for name in ("uhmr", "uhmr-gpu"):
+        (port,) = services[name]["ports"]
+        assert port.rsplit(":", 1)[1] == str(CONTAINER_PORT), name
+    assert "ports" not in services["uhmr-replica"]
+    for name in ("uhmr", "uhmr-gpu", "uhmr-replica"):
+        assert "${UHMR_MODELS_DIR:-./models}:/models:ro" in services[name]["volumes"]
+
+
+def test_compose_environment_names_only_real_settings() -> None:
+    known = {f"UHMR_{name.upper()}" for name in Settings.model_fields}
+    for name, service in _compose()["services"].items():
+        env = {k for k in service.get("environment", {}) if k.startswith("UHMR_")}
+        assert env <= known, (name, sorted(env - known))
+    env = set(_compose()["services"]["uhmr"]["environment"])
+    for needed in ("UHMR_CHECKPOINT", "UHMR_OFFICIAL_CHECKPOINT", "UHMR_SMPL_FILE",
+                   "UHMR_DEVICE", "UHMR_API_KEYS", "UHMR_MAX_REQUEST_BYTES"):
+        assert needed in env
+
+
+def test_gpu_profile_reserves_a_gpu_and_uses_cuda() -> None:
+    gpu = _compose()["services"]["uhmr-gpu"]
+    assert gpu["environment"]["UHMR_DEVICE"] == "cuda"
+    (device,) = gpu["deploy"]["resources"]["reservations"]["devices"]
+    assert device["capabilities"] == ["gpu"] and device["driver"] == "nvidia"
+    assert "cu" in gpu["build"]["args"]["TORCH_INDEX_URL"].rsplit("/", 1)[1]
+
+
+def test_scale_profile_nginx_fits_the_service_limits() -> None:
+    services = _compose()["services"]
+    assert services["lb"]["depends_on"]["uhmr-replica"]["condition"] == "service_healthy"
+    assert "./docker/nginx.conf:/etc/nginx/nginx.conf:ro" in services["lb"]["volumes"]
+    (lb_port,) = services["lb"]["ports"]
+    assert _nginx_directive("listen") == [lb_port.rsplit(":", 1)[1]]
+    assert re.search(r"^\s*least_conn;", (DOCKER / "nginx.conf").read_text(), re.MULTILINE)
+    servers = _nginx_directive("server")
+    assert servers[0].split()[0] == f"uhmr-replica:{CONTAINER_PORT}"
+    (body_cap,) = _nginx_directive("client_max_body_size")
+    assert _bytes(body_cap) == _default("max_request_bytes")
+    (read_timeout,) = _nginx_directive("proxy_read_timeout")
+    assert _seconds(read_timeout) > _default("request_timeout_s")
+
+
+def _entrypoint_env(tmp_path: Path, files: dict[str, str], **env: str) -> dict[str, str]:
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    clean = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run(
+        ["sh", str(DOCKER / "entrypoint.sh"), "env"], check=True, capture_output=True, text=True,
+        env={**clean, "CPU_QUOTA_CGROUP_ROOT": str(tmp_path), **env},
+    ).stdout
+    return dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+
+
+@pytest.mark.parametrize(("files", "quota"), [
+    ({"cpu.max": "100000 100000\n"}, 1),                      # cgroup v2, --cpus 1
+    ({"cpu.max": "50000 100000\n"}, 1),                       # --cpus 0.5 rounds up
+    ({"cpu.max": "150000 100000\n"}, 2),                      # --cpus 1.5 rounds up
+    ({"cpu.max": "max 100000\n"}, None),                      # no quota
+    ({"cpu/cpu.cfs_quota_us": "100000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 1),  # v1
+    ({"cpu,cpuacct/cpu.cfs_quota_us": "-1\n",
+      "cpu,cpuacct/cpu.cfs_period_us": "100000\n"}, None),   # v1, no quota
+    ({}, None),                                               # no cgroup files at all
+])
+def test_entrypoint_sizes_threads_to_the_cpu_quota(
+    tmp_path: Path, files: dict[str, str], quota: int | None
+) -> None:
+    cpus = len(os.sched_getaffinity(0))
+    env = _entrypoint_env(tmp_path, files)
+    expected = str(min(cpus, quota) if quota else cpus)
+    assert env["OMP_NUM_THREADS"] == env["MKL_NUM_THREADS"] == expected
+
+
+def test_entrypoint_keeps_explicit_thread_counts(tmp_path: Path) -> None:
+    env = _entrypoint_env(tmp_path, {"cpu.max": "100000 100000\n"}, OMP_NUM_THREADS="7")
+    assert env["OMP_NUM_THREADS"] == env["MKL_NUM_THREADS"] == "7"
+
+
+def test_check_answer_accepts_the_documented_example_and_rejects_a_wrong_view_count() -> None:
+    schema = ReconstructResponse.model_config.get("json_schema_extra")
+    assert isinstance(schema, dict)
+    example = dict(schema["example"])  # type: ignore[arg-type]
+    example["mesh_glb_base64"] = None
+    ReconstructResponse.model_validate(example)
+    assert "1 views" in check_answer(example, 1)
+    with pytest.raises(AnswerError, match="views"):
+        check_answer(example, 3)
+    broken = json.loads(json.dumps(example))
+    broken["views"][0]["keypoints_2d"][0] = [float("nan"), 0.0]
+    with pytest.raises(AnswerError, match="keypoints_2d"):
+        check_answer(broken, 1)
