@@ -33,6 +33,129 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
     return cls(**kwargs)
 
 
+# --- Network (owner: model/networks) ---
+# Official sizes are the defaults (reference §2): ResNet-50 or ViT-H, decoder depth 6, 8 heads of
+# 64, width 1024, CPE width 1024. `demo_config()` is the small CPU-trainable preset.
+
+
+@dataclass(frozen=True)
+class ResNetConfig:
+    """ResNet encoder with torchvision's layout and parameter names (stride on the 3x3 conv)."""
+
+    depth: int = 50  # 18 or 34 (basic blocks), 50 (bottlenecks)
+    width: int = 64  # stem channels; stages are width*(1,2,4,8) (x4 for 50); torchvision = 64
+
+
+@dataclass(frozen=True)
+class ViTConfig:
+    """ViTPose-style ViT (reference §2.2): no cls token, ``pos_embed`` with one extra slot."""
+
+    embed_dim: int = 1280  # token width
+    depth: int = 32  # transformer blocks
+    num_heads: int = 16  # attention heads
+    mlp_ratio: float = 4.0  # MLP hidden width / embed_dim
+    patch_size: int = 16  # patch side, pixels
+    patch_padding: int = 2  # zero padding of the patch conv (ViTPose's ``4 + 2*(ratio//2-1)``)
+    drop_path_rate: float = 0.55  # stochastic depth of the last block, linear from 0 (train only)
+
+
+VIT_SIZES = {  # ViTPose sizes; drop-path rates as in ViTPose / the official ViT-H
+    "small": ViTConfig(embed_dim=384, depth=12, num_heads=12, drop_path_rate=0.1),
+    "base": ViTConfig(embed_dim=768, depth=12, num_heads=12, drop_path_rate=0.3),
+    "large": ViTConfig(embed_dim=1024, depth=24, num_heads=16, drop_path_rate=0.5),
+    "huge": ViTConfig(embed_dim=1280, depth=32, num_heads=16, drop_path_rate=0.55),
+}
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """The per-view image encoder; `kind` says which of the two sub-configs is built."""
+
+    kind: str = "resnet"  # "resnet" or "vit"
+    resnet: ResNetConfig = ResNetConfig()  # used when kind == "resnet"
+    vit: ViTConfig = ViTConfig()  # used when kind == "vit"
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """AVF's pre-norm transformer decoder (reference §2.4): self-, cross-attention, FF per layer."""
+
+    dim: int = 1024  # query token width
+    depth: int = 6  # layers
+    heads: int = 8  # attention heads
+    dim_head: int = 64  # width per head
+    mlp_dim: int = 1024  # feed-forward hidden width
+    dropout: float = 0.0  # attention-weight and feed-forward dropout, train mode only
+
+
+@dataclass(frozen=True)
+class PositionConfig:
+    """Multi-view sine position embedding over (view, row, column) + its 1x1-conv adapter (§2.3)."""
+
+    enabled: bool = True  # False: no position embedding; the body is then view-order invariant
+    hidden_mult: int = 4  # adapter hidden width = hidden_mult * feature channels (official 4)
+    temperature: float = 10000.0  # sine frequency base
+
+
+@dataclass(frozen=True)
+class CameraHeadConfig:
+    """CPE (§2.6): pooled feature -> Linear -> Dropout -> Linear -> Dropout, no activation."""
+
+    hidden_dim: int = 1024  # width of fc1 and fc2 (hard-coded 1024 in the official code)
+    dropout: float = 0.5  # after fc1 and after fc2, train mode only
+
+
+@dataclass(frozen=True)
+class MLPHeadConfig:
+    """SPIN-style iterative regressor of the MLP variants (a) and (c)."""
+
+    hidden_dim: int = 1024  # width of fc1 and fc2
+    dropout: float = 0.5  # after fc1 and after fc2, train mode only
+    iterations: int = 3  # IEF iterations (the official code silently ran n_views of them)
+
+
+HEAD_KINDS = ("concat_mlp", "camera_tokens", "attention_mlp", "uhmr")  # Table 1 (a)-(d)
+
+
+@dataclass(frozen=True)
+class UHMRConfig:
+    """The whole network: backbone + one of the Table 1 heads. Saved inside every checkpoint."""
+
+    backbone: BackboneConfig = BackboneConfig()  # per-view image encoder
+    image_size: int = 256  # side of the square input crop, pixels (a ViT reads its central 3/4)
+    head: str = "uhmr"  # one of HEAD_KINDS: (a) concat_mlp, (b) camera_tokens, (c), (d) uhmr
+    decoder: DecoderConfig = DecoderConfig()  # heads (b) and (d)
+    position: PositionConfig = PositionConfig()  # heads (b) and (d)
+    camera: CameraHeadConfig = CameraHeadConfig()  # CPE of heads (c) and (d)
+    mlp: MLPHeadConfig = MLPHeadConfig()  # heads (a) and (c)
+    num_views: int = 0  # the one view count heads (a) and (b) are built for; 0 for (c), (d)
+    mean_params_path: str | None = None  # SPIN smpl_mean_params.npz; None = embedded default
+
+
+def official_resnet50_config() -> UHMRConfig:
+    """The official ``resnet50_pos.yaml`` network: ResNet-50 + U-HMR head (context 2048)."""
+    return UHMRConfig(backbone=BackboneConfig(kind="resnet", resnet=ResNetConfig(depth=50)))
+
+
+def official_vit_huge_config() -> UHMRConfig:
+    """The official ``vit_pos_trans_encoder.yaml`` network: ViT-H/16 + U-HMR head."""
+    return UHMRConfig(backbone=BackboneConfig(kind="vit", vit=VIT_SIZES["huge"]))
+
+
+def demo_config() -> UHMRConfig:
+    """Small preset trainable from scratch on a 2-core CPU: 5.67M parameters (11 MB in fp16).
+
+    A half-width ResNet-18 at 128 px gives 256-channel 4x4 maps; a 3-layer width-256 decoder.
+    """
+    return UHMRConfig(
+        backbone=BackboneConfig(kind="resnet", resnet=ResNetConfig(depth=18, width=32)),
+        image_size=128,
+        decoder=DecoderConfig(dim=256, depth=3, heads=4, dim_head=64, mlp_dim=512),
+        position=PositionConfig(hidden_mult=2),
+        camera=CameraHeadConfig(hidden_dim=256, dropout=0.1),
+    )
+
+
 # --- Training and evaluation (owner: model/training, model/evaluation, model/losses.py) ---
 
 
