@@ -178,6 +178,7 @@ class TrainConfig:
     train_data: str = "data/synth/train"  # directory written by `uhmr synth`
     val_data: str = ""  # directory for validation; "" = no validation
     mocap_prior: str = ""  # cmu_mocap.npz for the discriminator; "" = synthetic pose prior
+    body_model: str = ""  # SMPL .pkl/.npz the losses pose; "" = the embedded default body
     lr: float = 1e-5  # AdamW learning rate (paper)
     weight_decay: float = 1e-4  # AdamW weight decay (paper)
     adam_betas: tuple[float, float] = (0.9, 0.999)  # AdamW betas (paper)
@@ -226,3 +227,79 @@ class RealDataConfig:
     with_damaged: bool = False  # Human3.6M: keep S9 Greeting-2, SittingDown-2, Waiting-1
     every: int = 0  # keep every n-th complete view group; 0 = the official rate of the split
     annot_file: str = ""  # annotation pickle in <source>/annot/; "" = the official name
+
+
+# --- Synthetic data (owner: model/data/render.py, appearance.py, poses.py, rig.py, synthetic.py) ---
+# `uhmr synth` saves the whole SynthConfig in each dataset's manifest.json.
+
+
+@dataclass(frozen=True)
+class AppearanceConfig:
+    """The randomised look of each synthetic view (light, background, clutter, camera noise)."""
+
+    ambient: tuple[float, float] = (0.25, 0.55)  # ambient light strength, uniform range
+    diffuse: tuple[float, float] = (0.45, 0.85)  # Lambert light strength, uniform range
+    specular: tuple[float, float] = (0.0, 0.3)  # Blinn-Phong highlight strength, uniform range
+    light_tint: float = 0.15  # max per-channel deviation of the light colour from white
+    clutter: tuple[int, int] = (0, 6)  # random shapes drawn into the background, inclusive range
+    clutter_size: tuple[float, float] = (0.05, 0.4)  # clutter extent / image side, uniform range
+    occluder_prob: float = 0.25  # chance that a view gets shapes drawn over the body
+    occluders: tuple[int, int] = (1, 2)  # how many, inclusive range, when it does
+    occluder_size: tuple[float, float] = (0.1, 0.3)  # occluder extent / image side, uniform
+    color_jitter: float = 0.15  # contrast x U(1 -+ j), brightness + U(-+ j) * 255
+    noise_std: tuple[float, float] = (0.0, 6.0)  # Gaussian pixel noise, uint8 levels, uniform
+    blur_prob: float = 0.15  # chance of a Gaussian blur, sigma U(0.5, 1.2) px
+    antialias_samples: int = 0  # MSAA samples of the renderer; 0 = off (4 is ~3x slower)
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """The pose prior of `model.data.poses`: motion families, jitter, joint limits, collisions."""
+
+    families: tuple[str, ...] = (  # motion families drawn from (names in model.data.poses)
+        "standing", "walking", "running", "reaching", "sitting", "crouching", "bending",
+        "kneeling", "arms_raised", "boxing", "jumping", "free",
+    )  # fmt: skip
+    family_weights: tuple[float, ...] = ()  # relative weight per family; () = uniform
+    jitter_deg: float = 6.0  # Gaussian jitter added to every anatomical angle, degrees (std)
+    tilt_deg: float = 10.0  # random root tilt away from the family's, degrees (max)
+    reject_collisions: bool = True  # resample poses whose limb capsules interpenetrate
+    max_tries: int = 25  # resampling attempts before falling back to a standing pose
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """A random camera rig around the body; presets in `model.data.rig.RIGS`."""
+
+    name: str = "train"  # label written to the manifest
+    num_views: tuple[int, int] = (1, 16)  # cameras per sample, inclusive range, uniform
+    layout: str = "random"  # "random": independent azimuths; "ring": evenly spaced + jitter
+    azimuth_deg: tuple[float, float] = (-180.0, 180.0)  # around the body; 0 = in front of it
+    azimuth_jitter_deg: float = 15.0  # "ring" only: std of each camera's azimuth offset
+    elevation_deg: tuple[float, float] = (-10.0, 40.0)  # above the aim point, uniform
+    distance_m: tuple[float, float] = (2.5, 7.0)  # camera to aim point, uniform
+    focal_px: tuple[float, float] = (600.0, 1500.0)  # focal length, full-image pixels, uniform
+    roll_deg: tuple[float, float] = (-10.0, 10.0)  # rotation about the optical axis, uniform
+    aim_jitter_m: float = 0.15  # std of the aim point around the body's centre, per axis
+    image_size: tuple[int, int] = (1000, 1000)  # full image (W, H), pixels
+    principal_jitter_px: float = 8.0  # std of the principal point around the image centre
+    fit_tries: int = 20  # resample a camera until the whole body projects inside the image
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """`uhmr synth`: what to generate and how it is stored."""
+
+    num_samples: int = 1000  # multi-view samples (one posed body seen by its rig each)
+    seed: int = 0  # sample i draws everything from numpy's default_rng([seed, i])
+    samples_per_shard: int = 250  # samples per tar shard
+    crop_size: int = 160  # side of the stored square crop, pixels
+    crop_expand: float = 1.2  # crop side / longer side of the tight person box
+    crop_scale_jitter: float = 0.1  # crop side times U(1 - j, 1 + j)
+    crop_shift_jitter: float = 0.05  # crop centre moved by U(-j, j) * crop side, per axis
+    full_images: bool = False  # also render and store each view's full image (slow, big)
+    jpeg_quality: int = 90  # JPEG quality of stored images
+    betas_clip: float = 2.5  # betas ~ N(0, 1) clipped to [-clip, clip]
+    pose: PoseConfig = PoseConfig()  # the pose prior
+    rig: RigConfig = RigConfig()  # the cameras
+    appearance: AppearanceConfig = AppearanceConfig()  # the look of each view

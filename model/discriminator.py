@@ -81,8 +81,11 @@ def discriminator_loss(
     Returns:
         The loss and its log ``{"disc_fake", "disc_real"}``.
     """
-    fake = critic(fake_body_pose.detach(), fake_betas.detach())  # (B, 25)
-    real = critic(real_body_pose, real_betas)  # (R, 25)
+    b = fake_body_pose.shape[0]
+    # one forward over fakes and reals (DistributedDataParallel allows one per backward)
+    scores = critic(torch.cat([fake_body_pose.detach(), real_body_pose]),
+                    torch.cat([fake_betas.detach(), real_betas]))  # (B + R, 25)
+    fake, real = scores[:b], scores[b:]
     loss_fake = fake.square().sum() / fake.shape[0]
     loss_real = (real - 1.0).square().sum() / real.shape[0]
     return loss_fake + loss_real, {"disc_fake": float(loss_fake.detach()),

@@ -66,6 +66,7 @@ class LossOutput:
 
     total: torch.Tensor  # () weighted sum
     terms: dict[str, torch.Tensor]  # unweighted, detached
+    joints: ViewJoints  # the posed prediction the keypoint terms compared
 
     def log(self) -> dict[str, float]:
         """The loss log: one dict of floats (``loss`` is the weighted total)."""
@@ -214,4 +215,4 @@ def compute_losses(
     }
     total = sum((weights[name] * value for name, value in terms.items()),
                 start=pred.cam_t.new_zeros(()))
-    return LossOutput(total=total, terms={k: v.detach() for k, v in terms.items()})
+    return LossOutput(total=total, terms={k: v.detach() for k, v in terms.items()}, joints=joints)

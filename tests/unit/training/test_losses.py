@@ -119,7 +119,7 @@ def test_discriminator_shapes_and_lsgan_targets() -> None:
     loss, log = discriminator_loss(_constant_critic(1.0), pose, betas, pose, betas)
     assert log["disc_real"] == pytest.approx(0.0) and log["disc_fake"] == pytest.approx(NUM_SCORES)
     loss, _ = discriminator_loss(_constant_critic(0.0), pose, betas, pose, betas)
-    assert float(loss) == pytest.approx(NUM_SCORES)
+    assert float(loss.detach()) == pytest.approx(NUM_SCORES)
 
 
 def test_official_discriminator_key_names() -> None:

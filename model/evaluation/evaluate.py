@@ -1,0 +1,180 @@
+"""`uhmr eval`: MPJPE, PA-MPJPE, PCK@150 and AUC per number of views.
+
+    uhmr eval --checkpoint model/assets/uhmr_demo.safetensors \\
+        --data test=data/synth/test --data unseen-rig=data/synth/unseen --out runs/eval
+
+For every view count n, each sample that has at least n views contributes the first n views of
+a fixed random order of its views (seeded by ``EvalConfig.seed`` and the sample index), so the
+n-view subsets are nested: the 4-view input contains the 2-view input. Every view-instance is
+scored against its own camera's ground truth (reference §7). Writes ``metrics.json``,
+``report.md`` (one Markdown table per dataset) and ``views.png`` (error vs number of views).
+"""
+
+import argparse
+import json
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from model.config import EvalConfig, from_dict, to_dict
+from model.data.collate import collate_multiview
+from model.evaluation.metrics import MetricAccumulator
+from model.losses import pose_views
+from model.training.sampling import MultiViewDataset, ViewPlan, select_views, view_counts_of
+
+logger = logging.getLogger(__name__)
+
+
+class EvaluationError(ValueError):
+    """Nothing to evaluate, or bad arguments; the message says what to change."""
+
+
+def eval_plans(view_counts: Sequence[int], n: int, seed: int) -> list[ViewPlan]:
+    """The n-view input of every sample with at least n views (nested across n)."""
+    plans = []
+    for index, available in enumerate(view_counts):
+        if available >= n:
+            order = np.random.default_rng([seed, index]).permutation(available)
+            plans.append(ViewPlan(index=index, views=tuple(int(v) for v in order[:n])))
+    return plans
+
+
+@torch.inference_mode()
+def evaluate_views(
+    model: nn.Module,
+    body: nn.Module,
+    dataset: MultiViewDataset,
+    views: Sequence[int],
+    config: EvalConfig,
+    device: torch.device | str = "cpu",
+    progress: bool = True,
+    desc: str = "eval",
+) -> dict[int, dict[str, float]]:
+    """Metrics per view count.
+
+    Args:
+        model: a `UHMR` (put in eval mode here; its mode is restored on return).
+        body: the body model that poses the predictions.
+        dataset: samples with ground-truth 3D joints.
+        views: the view counts to evaluate.
+        config: metric conventions, batch size, sample limit, seed.
+        device: where to run.
+        progress: show a tqdm bar.
+        desc: the bar's label.
+
+    Returns:
+        ``{n: {"mpjpe_mm", "pa_mpjpe_mm", "pck", "auc", "instances", "samples"}}`` for every
+        n that at least one sample can provide.
+    """
+    counts = view_counts_of(dataset)
+    if config.max_samples:
+        counts = counts[: config.max_samples]
+    jobs = {n: eval_plans(counts, n, config.seed) for n in views}
+    jobs = {n: p for n, p in jobs.items() if p}
+    if not jobs:
+        raise EvaluationError(f"no sample has {min(views)} or more views")
+    bs = config.batch_size
+    total = sum((len(p) + bs - 1) // bs for p in jobs.values())
+    was_training = model.training
+    model.eval()
+    results: dict[int, dict[str, float]] = {}
+    with tqdm(total=total, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
+        for n, plans in jobs.items():
+            acc = MetricAccumulator(config.pck_threshold_mm, config.auc_max_mm,
+                                    config.auc_step_mm)
+            for start in range(0, len(plans), bs):
+                chunk = plans[start:start + bs]
+                batch = collate_multiview(
+                    [select_views(dataset[p.index], p.views) for p in chunk]).to(device)
+                out = model(batch.images, batch.view_mask)
+                joints = pose_views(body, out.body_pose, out.betas, out.global_orient,
+                                    out.cam_t, batch.view_mask)
+                keep = batch.view_mask & batch.has_joints3d[:, None]  # (B, V)
+                acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
+                           batch.joints_vis[keep])
+                bar.update(1)
+            results[n] = {**acc.summary(), "samples": float(len(plans))}
+            bar.set_postfix(views=n, mpjpe=f"{results[n]['mpjpe_mm']:.1f}")
+    model.train(was_training)
+    return results
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, required=True,
+                        help="a checkpoint in our format (or --official for release files)")
+    parser.add_argument("--official", choices=("resnet50", "vit_huge"), default=None,
+                        help="read --checkpoint as an official U-HMR release of this network")
+    parser.add_argument("--data", action="append", required=True, metavar="[NAME=]DIR",
+                        help="a dataset directory (repeatable), optionally named")
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--views", type=int, nargs="+", default=None,
+                        help="view counts (default: EvalConfig.views, 1..8)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="YAML/JSON with EvalConfig fields")
+    parser.add_argument("--max-samples", type=int, default=None, help="first N samples only")
+    parser.add_argument("--body-model", default="", help="SMPL file; default: embedded body")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--title", default="", help="heading of the report and the plot")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def _eval_config(args: argparse.Namespace) -> EvalConfig:
+    data: dict[str, Any] = {}
+    if args.config is not None:
+        from model.training.experiment import _parse
+
+        data = _parse(args.config.read_text()) or {}
+    if args.views:
+        data["views"] = args.views
+    if args.max_samples is not None:
+        data["max_samples"] = args.max_samples
+    return from_dict(EvalConfig, data)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except (EvaluationError, FileNotFoundError, ValueError) as err:
+        logger.error("%s", err)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    from model.evaluation.report import markdown_report, plot_views
+    from model.training.support import build_body, load_model, open_dataset
+
+    config = _eval_config(args)
+    device = torch.device("cuda" if args.device == "cuda" or (
+        args.device == "auto" and torch.cuda.is_available()) else "cpu")
+    model, meta = load_model(args.checkpoint, args.official)
+    model.to(device)
+    body = build_body(args.body_model).to(device)
+    results: dict[str, dict[int, dict[str, float]]] = {}
+    paths: dict[str, str] = {}
+    for spec in args.data:
+        name, sep, path = spec.partition("=")
+        name, path = (name, path) if sep else (Path(spec).name, spec)
+        paths[name] = path
+        results[name] = evaluate_views(model, body, open_dataset(path), config.views, config,
+                                       device, progress=not args.no_progress, desc=name)
+    args.out.mkdir(parents=True, exist_ok=True)
+    summary = {
+        "checkpoint": str(args.checkpoint),
+        "eval_config": to_dict(config),
+        "data": paths,
+        "results": {k: {str(n): m for n, m in v.items()} for k, v in results.items()},
+        "checkpoint_metadata": meta,
+    }
+    (args.out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    title = args.title or f"U-HMR evaluation of {args.checkpoint.name}"
+    report = markdown_report(results, title)
+    (args.out / "report.md").write_text(report)
+    plot_views(results, args.out / "views.png", title)
+    logger.info("wrote %s, metrics.json and views.png\n%s", args.out / "report.md", report)
+    return 0

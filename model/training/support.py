@@ -1,0 +1,181 @@
+"""The trainer's plumbing: building parts from config, logs, checkpoints, validation."""
+
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from tqdm import tqdm
+
+from model.config import EvalConfig, TrainConfig, UHMRConfig
+from model.data.collate import MultiViewBatch
+from model.training.distributed import DistInfo, mean_over_ranks
+from model.training.experiment import ExperimentConfig, experiment_to_dict
+from model.training.prior import MocapPrior, PosePrior
+from model.training.sampling import MultiViewDataset
+
+logger = logging.getLogger(__name__)
+
+METRICS_FILE = "metrics.jsonl"
+_PRIOR_STREAM = 2  # seed-sequence id of the discriminator's real samples
+
+
+def build_model(config: UHMRConfig) -> nn.Module:
+    """A freshly initialised `UHMR`."""
+    from model.networks.uhmr import UHMR
+
+    return UHMR(config)
+
+
+def build_body(path: str) -> nn.Module:
+    """The body model at `path`, or the embedded default body for ""."""
+    from model.body.smpl import load_body_model
+
+    return load_body_model(path or None)
+
+
+def build_prior(mocap_path: str) -> PosePrior:
+    """`MocapPrior` from the file, or the synthetic data's pose prior for ""."""
+    if mocap_path:
+        return MocapPrior.from_file(mocap_path)
+    from model.data.synthetic import synthetic_pose_prior
+
+    prior: PosePrior = synthetic_pose_prior()
+    return prior
+
+
+def open_dataset(path: str) -> MultiViewDataset:
+    """A `uhmr synth` directory as a dataset."""
+    from model.data.synthetic import SyntheticMultiView
+
+    if not Path(path).exists():
+        raise FileNotFoundError(f"dataset {path} does not exist (make one with `uhmr synth`)")
+    dataset: MultiViewDataset = SyntheticMultiView(path)
+    return dataset
+
+
+def load_model(path: str | Path, official: str | None = None) -> tuple[nn.Module, dict[str, Any]]:
+    """A network and its metadata from our checkpoint format, or from an official release."""
+    if official is not None:
+        from model.config import official_resnet50_config, official_vit_huge_config
+        from model.networks.official import load_official_checkpoint
+
+        config = {"resnet50": official_resnet50_config,
+                  "vit_huge": official_vit_huge_config}[official]()
+        return load_official_checkpoint(path, config), {"official": official}
+    from model.networks.checkpoint import load_checkpoint
+
+    model, metadata = load_checkpoint(path)
+    return model, dict(metadata)
+
+
+def save_model_checkpoint(path: Path, model: nn.Module, config: ExperimentConfig, step: int,
+                          metrics: dict[str, float]) -> None:
+    """Write `model` in our checkpoint format, atomically, with the run's metadata."""
+    from model.networks.checkpoint import save_checkpoint
+
+    metadata = {
+        "step": step,
+        "metrics": metrics,
+        "body_model": config.train.body_model or "default",
+        "training_data": config.train.train_data,
+        "experiment": experiment_to_dict(config),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    save_checkpoint(tmp, model, metadata)
+    os.replace(tmp, path)
+
+
+def write_experiment(out_dir: Path, config: ExperimentConfig) -> None:
+    (out_dir / "experiment.json").write_text(json.dumps(experiment_to_dict(config), indent=2))
+
+
+def append_jsonl(out_dir: Path, record: dict[str, Any]) -> None:
+    with open(out_dir / METRICS_FILE, "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def progress_bar(step: int, total: int, enabled: bool) -> Any:
+    return tqdm(total=total, initial=step, desc="train", disable=not enabled,
+                dynamic_ncols=True, smoothing=0.05)
+
+
+def step_rng(seed: int, step: int, rank: int) -> np.random.Generator:
+    """A generator that depends only on (seed, step, rank): replayed exactly on resume."""
+    return np.random.default_rng([seed, _PRIOR_STREAM, step, rank])
+
+
+@torch.no_grad()
+def batch_mpjpe_mm(pred_joints3d: torch.Tensor, batch: MultiViewBatch) -> float:
+    """Visibility-weighted pelvis-aligned error of a training batch, mm (a progress signal)."""
+    pred = pred_joints3d - pred_joints3d[..., :1, :]
+    gt = batch.gt_joints3d - batch.gt_joints3d[..., :1, :]
+    w = batch.joints_vis * batch.has_joints3d[:, None, None] * batch.view_mask[..., None]
+    err = (pred - gt).norm(dim=-1)
+    return float(1000.0 * (err * w).sum() / w.sum().clamp(min=1))
+
+
+class LogMeter:
+    """Averages the per-step loss logs between two log lines."""
+
+    def __init__(self) -> None:
+        self._sums: dict[str, float] = {}
+        self._steps = 0
+        self._samples = 0
+        self._images = 0
+        self._seconds = 0.0
+
+    def add(self, log: dict[str, float], samples: int, images: int, seconds: float) -> None:
+        for key, value in log.items():
+            self._sums[key] = self._sums.get(key, 0.0) + value
+        self._steps += 1
+        self._samples += samples
+        self._images += images
+        self._seconds += seconds
+
+    def flush(self, info: DistInfo, step: int, lr: float, train_time_s: float
+              ) -> dict[str, float]:
+        """Means over the steps since the last flush and over ranks; then reset."""
+        steps = max(self._steps, 1)
+        values = {k: v / steps for k, v in self._sums.items()}
+        values["_samples"] = float(self._samples)
+        values["_images"] = float(self._images)
+        values["_seconds"] = self._seconds
+        values = mean_over_ranks(values, info)
+        seconds = max(values.pop("_seconds"), 1e-9)
+        samples = values.pop("_samples") * info.world_size
+        images = values.pop("_images") * info.world_size
+        self.__init__()  # type: ignore[misc]
+        return {"step": float(step), "lr": lr, **values, "samples_per_s": samples / seconds,
+                "images_per_s": images / seconds, "train_time_s": train_time_s}
+
+
+def validate(model: nn.Module, body: nn.Module, dataset: MultiViewDataset,
+             config: TrainConfig, device: torch.device) -> dict[str, float]:
+    """MPJPE etc. for each of ``config.val_views``; ``score_mpjpe_mm`` is their mean MPJPE."""
+    from model.evaluation.evaluate import evaluate_views
+
+    eval_config = EvalConfig(views=config.val_views, max_samples=config.val_samples,
+                             seed=config.seed)
+    results = evaluate_views(model, body, dataset, config.val_views, eval_config, device,
+                             progress=False)
+    out: dict[str, float] = {}
+    for n, metrics in results.items():
+        for key in ("mpjpe_mm", "pa_mpjpe_mm", "pck", "auc"):
+            out[f"views{n}_{key}"] = metrics[key]
+    out["score_mpjpe_mm"] = float(np.mean([m["mpjpe_mm"] for m in results.values()]))
+    return out
+
+
+def gather_objects(obj: Any, info: DistInfo) -> list[Any]:
+    """Every rank's `obj`, in rank order (a one-element list when single-process)."""
+    if not info.enabled:
+        return [obj]
+    out: list[Any] = [None] * info.world_size
+    dist.all_gather_object(out, obj)
+    return out

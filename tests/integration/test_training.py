@@ -1,0 +1,79 @@
+"""A few real optimiser steps of the trainer on tiny data: the loss falls, resume is exact."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model.config import LossConfig
+from model.data.collate import collate_multiview
+from model.losses import compute_losses
+from model.training.prior import MocapPrior
+from model.training.trainer import Trainer
+from tests.unit.training.fakes import FakeBody, RandomMultiView, tiny_experiment
+
+
+def _prior() -> MocapPrior:
+    rng = np.random.default_rng(0)
+    return MocapPrior(rng.normal(size=(50, 69)) * 0.2, rng.normal(size=(50, 10)))
+
+
+def _trainer(tmp: Path, resume: bool = False, **train: object) -> Trainer:
+    config = tiny_experiment(**train)
+    config = dataclasses.replace(config, loss=LossConfig(adversarial=0.01))
+    return Trainer(config, tmp, RandomMultiView(n=10), model=None, body=FakeBody(),
+                   prior=_prior(), resume=resume, progress=False)
+
+
+def test_one_step_lowers_the_loss_on_a_fixed_batch(tmp_path: Path) -> None:
+    trainer = _trainer(tmp_path, lr=1e-3)
+    data = RandomMultiView(n=4)
+    batch = collate_multiview([data[i] for i in range(4)])
+
+    def loss() -> float:
+        trainer.model.eval()
+        with torch.no_grad():
+            out = trainer.model(batch.images, batch.view_mask)
+            return float(compute_losses(out, batch, trainer.body, LossConfig()).total)
+
+    before = loss()
+    trainer.train_step(batch)
+    after = loss()
+    assert after < before
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tmp_path: Path) -> None:
+    straight = _trainer(tmp_path / "a", max_steps=100)
+    straight.fit(stop_step=6)
+
+    first = _trainer(tmp_path / "b", max_steps=100)
+    first.fit(stop_step=3)  # writes state.pt at step 3 and stops
+    torch.manual_seed(1234)  # a fresh process would not share the RNG either
+    resumed = _trainer(tmp_path / "b", resume=True, max_steps=100)
+    assert resumed.step == 3
+    resumed.fit(stop_step=6)
+
+    a, b = straight.model.state_dict(), resumed.model.state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    assert straight.critic is not None and resumed.critic is not None
+    for key, value in straight.critic.state_dict().items():
+        torch.testing.assert_close(value, resumed.critic.state_dict()[key], rtol=0, atol=0)
+    log_a = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    log_b = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    loss_a = {r["step"]: r["loss"] for r in log_a}
+    loss_b = {r["step"]: r["loss"] for r in log_b}  # also logs at the interruption, step 3
+    assert loss_a[2] == loss_b[2] and loss_a[6] == loss_b[6]
+    assert {"keypoints_3d", "disc_fake", "lr", "images_per_s"} <= set(log_a[-1])
+
+
+def test_a_run_directory_is_not_overwritten(tmp_path: Path) -> None:
+    _trainer(tmp_path, max_steps=100).fit(stop_step=3)
+    import pytest
+
+    from model.training.trainer import TrainingError
+
+    with pytest.raises(TrainingError):
+        _trainer(tmp_path, max_steps=100)
