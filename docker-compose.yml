@@ -48,12 +48,11 @@ x-uhmr-service: &uhmr-service
     - ${UHMR_MODELS_DIR:-./models}:/models:ro
   # Same probe as the image's HEALTHCHECK. start_period covers model load and warm-up: failures
   # inside it do not count, and the first success ends it, so a generous value costs nothing.
+  # The string form (CMD-SHELL) because podman-compose 1.0.3 garbles the list form.
   healthcheck:
-    test:
-      - CMD
-      - python
-      - -c
-      - "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/ready', timeout=4)"
+    test: >-
+      python -c "import urllib.request;
+      urllib.request.urlopen('http://127.0.0.1:8000/ready', timeout=4)"
     interval: 10s
     timeout: 5s
     retries: 3
@@ -114,7 +113,7 @@ services:
       uhmr-replica:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8080/lb-health"]
+      test: wget -q -O /dev/null http://127.0.0.1:8080/lb-health
       interval: 10s
       timeout: 3s
       retries: 3

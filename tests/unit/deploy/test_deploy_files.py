@@ -124,7 +124,7 @@ def test_healthchecks_probe_ready_with_python_on_the_served_port() -> None:
     assert url in probe[-1]
     service = _compose()["services"]["uhmr"]
     hc = service["healthcheck"]
-    assert hc["test"] == ["CMD", *probe]
+    assert shlex.split(hc["test"]) == probe  # CMD-SHELL form of the same command
     assert _seconds(hc["start_period"]) == _seconds(flags["start-period"])
     # model load + warm-up of the demo network takes seconds on a laptop CPU; an official
     # ViT-Large checkpoint on a throttled CPU can take a minute.
