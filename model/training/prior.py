@@ -2,20 +2,19 @@
 
 - `MocapPrior`: a file in the official ``cmu_mocap.npz`` layout (reference §4): ``body_pose``
   (N, 72) axis-angle whose first 3 numbers (the root) are dropped, and ``betas`` (N, 10).
-- `SyntheticPrior`: the synthetic data's own pose and shape prior (`model.data.synthetic`),
-  used when no mocap file is supplied.
+- `synthetic_prior`: a pool drawn from the synthetic data's own pose and shape prior
+  (`model.data.poses`), used when no mocap file is supplied.
 
 Both are sampled with a NumPy generator that the trainer seeds by step, so resuming replays them.
 """
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 import torch
 
-from model.geometry.rotation import axis_angle_to_matrix
+from model.geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
 
 class PriorError(ValueError):
@@ -61,13 +60,22 @@ class MocapPrior:
         return self.body_pose[idx], self.betas[idx]
 
 
-class SyntheticPrior:
-    """Wraps a sampler ``(n, rng) -> (body_pose (n, 23, 3, 3), betas (n, 10))``."""
+def synthetic_prior(rest_joints: np.ndarray, num_poses: int = 512, seed: int = 0,
+                    betas_clip: float = 2.5) -> MocapPrior:
+    """A pool of draws from the synthetic data's pose prior (`model.data.poses`).
 
-    def __init__(self, sampler: Callable[[int, np.random.Generator],
-                                         tuple[torch.Tensor, torch.Tensor]]) -> None:
-        self.sampler = sampler
+    Args:
+        rest_joints: (24, 3) the body's joints at zero pose and shape (collision checks).
+        num_poses: pool size; sampling then draws from the pool like a mocap file.
+        seed: seeds the pool.
+        betas_clip: betas ~ N(0, 1) clipped to +-betas_clip, as `uhmr synth` draws them.
+    """
+    from model.config import PoseConfig
+    from model.data.poses import sample_pose
 
-    def sample(self, n: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        body_pose, betas = self.sampler(n, rng)
-        return body_pose.float(), betas.float()
+    rng = np.random.default_rng([seed, 7])
+    config = PoseConfig()
+    poses = np.stack([sample_pose(rng, config, rest_joints).body_pose for _ in range(num_poses)])
+    aa = matrix_to_axis_angle(torch.from_numpy(poses).float()).reshape(num_poses, 69).numpy()
+    betas = np.clip(rng.standard_normal((num_poses, 10)), -betas_clip, betas_clip)
+    return MocapPrior(aa, betas)

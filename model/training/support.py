@@ -16,7 +16,7 @@ from model.config import EvalConfig, TrainConfig, UHMRConfig
 from model.data.collate import MultiViewBatch
 from model.training.distributed import DistInfo, mean_over_ranks
 from model.training.experiment import ExperimentConfig, experiment_to_dict
-from model.training.prior import MocapPrior, PosePrior
+from model.training.prior import MocapPrior, PosePrior, synthetic_prior
 from model.training.sampling import MultiViewDataset
 
 logger = logging.getLogger(__name__)
@@ -39,14 +39,16 @@ def build_body(path: str) -> nn.Module:
     return load_body_model(path or None)
 
 
-def build_prior(mocap_path: str) -> PosePrior:
-    """`MocapPrior` from the file, or the synthetic data's pose prior for ""."""
+def build_prior(mocap_path: str, body: nn.Module, seed: int) -> PosePrior:
+    """`MocapPrior` from the file, or a pool from the synthetic pose prior for ""."""
     if mocap_path:
         return MocapPrior.from_file(mocap_path)
-    from model.data.synthetic import synthetic_pose_prior
-
-    prior: PosePrior = synthetic_pose_prior()
-    return prior
+    dev = next(body.buffers()).device
+    eye = torch.eye(3, device=dev)
+    zeros = torch.zeros(1, 10, device=dev)
+    rest = body(zeros, eye.expand(1, 23, 3, 3), eye.expand(1, 3, 3)).joints[0]
+    logger.info("drawing the discriminator's real poses from the synthetic pose prior")
+    return synthetic_prior(rest.detach().cpu().double().numpy(), seed=seed)
 
 
 def open_dataset(path: str) -> MultiViewDataset:

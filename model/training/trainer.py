@@ -121,7 +121,8 @@ class Trainer:
         self.prior: PosePrior | None = None
         if config.loss.adversarial > 0:
             self.critic = Discriminator().to(device)
-            self.prior = prior if prior is not None else support.build_prior(self.tc.mocap_prior)
+            self.prior = prior if prior is not None else support.build_prior(
+                self.tc.mocap_prior, self.body, self.tc.seed)
         self.net: nn.Module = self.model
         self.critic_net: nn.Module | None = self.critic
         if self.dist.enabled:
