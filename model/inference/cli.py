@@ -1,0 +1,133 @@
+"""`uhmr reconstruct IMG... [--boxes JSON] --out DIR`: the service's code path, from disk.
+
+Writes ``reconstruction.json`` (the service's JSON body, without the mesh), ``mesh.glb`` (body
+and one camera per view) and ``overlay_<i>.png`` (box, projected mesh and 2D joints per view).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from model.geometry.camera import project_to_crop
+from model.inference.predictor import Predictor, Reconstruction, ViewReconstruction
+
+logger = logging.getLogger(__name__)
+
+# H36M-17 bones (parent, child) for the overlay skeleton.
+H36M_BONES = ((0, 1), (1, 2), (2, 3), (0, 4), (4, 5), (5, 6), (0, 7), (7, 8), (8, 9), (9, 10),
+              (8, 11), (11, 12), (12, 13), (8, 14), (14, 15), (15, 16))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of `uhmr reconstruct`."""
+    parser.add_argument("images", nargs="+", type=Path, help="the views of one person")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument(
+        "--boxes", default=None,
+        help="JSON array aligned with the images (inline or a file): [x1, y1, x2, y2] in pixels "
+             "of the image with its EXIF orientation applied, or null to detect",
+    )
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="our checkpoint (.safetensors); default: the demo checkpoint")
+    parser.add_argument("--official-checkpoint", type=Path, default=None,
+                        help="an official U-HMR release file (.pth.tar)")
+    parser.add_argument("--body", type=Path, default=None,
+                        help="SMPL model file; default: the embedded body")
+    parser.add_argument("--network-config", default=None,
+                        help="random weights of this UHMRConfig (JSON, file or 'demo')")
+    parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument("--no-detector", action="store_true",
+                        help="use the full image, not the HOG detector, for views without a box")
+
+
+def read_image(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB with the EXIF orientation applied."""
+    from PIL import Image, ImageOps
+
+    with Image.open(path) as im:
+        return np.asarray(ImageOps.exif_transpose(im).convert("RGB"), dtype=np.uint8)
+
+
+def parse_boxes(text: str | None, count: int) -> list[list[float] | None] | None:
+    """--boxes as inline JSON or a JSON file; checked against the number of images."""
+    if text is None:
+        return None
+    path = Path(text)
+    raw = path.read_text() if not text.lstrip().startswith("[") and path.is_file() else text
+    try:
+        boxes = json.loads(raw)
+    except json.JSONDecodeError as e:
+        raise SystemExit(f"--boxes is not valid JSON: {e}") from e
+    if not isinstance(boxes, list) or len(boxes) != count:
+        raise SystemExit(f"--boxes must be a JSON array of {count} entries (one per image)")
+    return boxes
+
+
+def draw_overlay(image: np.ndarray, rec: Reconstruction, view: ViewReconstruction) -> np.ndarray:
+    """The view with its box, the projected mesh vertices and the 2D H36M skeleton drawn on."""
+    import cv2
+
+    out = np.ascontiguousarray(image.copy())
+    x1, y1, x2, y2 = (round(v) for v in view.box)
+    cv2.rectangle(out, (x1, y1), (x2, y2), (255, 200, 0), 2)
+    # Vertices through the crop camera, mapped to full-image pixels as the keypoints are.
+    verts = torch.from_numpy(rec.vertices).double()
+    root = torch.from_numpy(rec.root_joint)
+    rot = torch.from_numpy(view.global_orient)
+    posed = (verts - root) @ rot.T + root
+    norm = project_to_crop(posed, torch.from_numpy(view.crop_camera.translation)).numpy()
+    cx = (view.crop_box[0] + view.crop_box[2]) / 2
+    cy = (view.crop_box[1] + view.crop_box[3]) / 2
+    side = view.crop_box[2] - view.crop_box[0]
+    pts = np.stack([cx + side * norm[:, 0], cy + side * norm[:, 1]], axis=-1)
+    h, w = out.shape[:2]
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
+    ij = pts[inside].astype(np.int64)
+    out[ij[:, 1], ij[:, 0]] = (0.4 * out[ij[:, 1], ij[:, 0]] + 0.6 * np.array([90, 160, 255]))
+    kp = view.keypoints_2d
+    for a, b in H36M_BONES:
+        pa, pb = tuple(int(v) for v in kp[a]), tuple(int(v) for v in kp[b])
+        cv2.line(out, pa, pb, (0, 255, 0), 2)
+    for p in kp:
+        cv2.circle(out, (int(p[0]), int(p[1])), 3, (255, 0, 0), -1)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Reconstruct one person from the given images and write JSON, GLB and overlays."""
+    from PIL import Image
+
+    from model.export.glb import reconstruction_glb
+    from model.inference.detection import HogPersonDetector
+
+    images = [read_image(p) for p in args.images]
+    boxes = parse_boxes(args.boxes, len(images))
+    predictor = Predictor.from_files(
+        checkpoint=args.checkpoint,
+        official_checkpoint=args.official_checkpoint,
+        body_model=args.body,
+        network_config=args.network_config,
+        device=args.device,
+        detector=None if args.no_detector else HogPersonDetector(),
+    )
+    rec = predictor.predict(images, boxes)
+    out_dir: Path = args.out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    params: dict[str, Any] = {
+        "model": predictor.loaded.describe(),
+        "images": [str(p) for p in args.images],
+        **rec.to_dict(),
+    }
+    (out_dir / "reconstruction.json").write_text(json.dumps(params, indent=1))
+    (out_dir / "mesh.glb").write_bytes(reconstruction_glb(rec))
+    for i, (image, view) in enumerate(zip(images, rec.views, strict=True)):
+        Image.fromarray(draw_overlay(image, rec, view)).save(out_dir / f"overlay_{i}.png")
+    logger.info("wrote %s: reconstruction.json, mesh.glb and %d overlays", out_dir, len(images))
+    return 0

@@ -1,0 +1,187 @@
+"""Which weights and body model a `Predictor` runs, and how they are found.
+
+Order: an explicit checkpoint of ours, else an official release file, else the demo
+checkpoint shipped in ``model/assets/`` (unless a network config asks for random weights),
+else random weights of the demo network config with a loud warning: such a model serves noise.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torch import nn
+
+from model.config import UHMRConfig, demo_config, from_dict, to_dict
+
+logger = logging.getLogger(__name__)
+
+DEMO_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "uhmr_demo.safetensors"
+RANDOM_WEIGHTS_WARNING = (
+    "RANDOM WEIGHTS: no checkpoint was found or given, so the network is untrained and every "
+    "reconstruction is noise. Set UHMR_CHECKPOINT (or UHMR_OFFICIAL_CHECKPOINT), or ship "
+    f"{DEMO_CHECKPOINT.name} in model/assets/."
+)
+RANDOM_SEED = 0  # random weights are seeded so that two processes serve the same network
+
+WeightsSource = Literal["checkpoint", "official", "demo", "random"]
+
+
+class ModelLoadError(ValueError):
+    """A checkpoint, config or body file that cannot be used; the message names it."""
+
+
+@dataclass
+class LoadedModel:
+    """A network and body model ready for inference, with what they came from."""
+
+    network: nn.Module  # UHMR: forward(images (B,V,3,S,S), view_mask (B,V)) -> UHMROutput
+    body: nn.Module  # SMPL: forward(betas, body_pose, global_orient) -> BodyOutput; .faces
+    config: UHMRConfig
+    weights: WeightsSource
+    checkpoint: str | None  # path of the weights file, None for random weights
+    body_model: str  # path of the body file, or "default" for the embedded body
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def input_size(self) -> int:
+        """Side of the square crop the network reads, pixels."""
+        return int(self.config.image_size)
+
+    @property
+    def random_weights(self) -> bool:
+        return self.weights == "random"
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready description for logs and the service's /info."""
+        params = sum(p.numel() for p in self.network.parameters())
+        return {
+            "weights": self.weights,
+            "checkpoint": self.checkpoint,
+            "random_weights": self.random_weights,
+            "warning": RANDOM_WEIGHTS_WARNING if self.random_weights else None,
+            "body_model": self.body_model,
+            "input_size": self.input_size,
+            "parameters": int(params),
+            "config": to_dict(self.config),
+            "metadata": _jsonable(self.metadata),
+        }
+
+
+def _jsonable(data: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = json.loads(json.dumps(data, default=str))
+    return out
+
+
+def _metadata_dict(metadata: object) -> dict[str, Any]:
+    """A checkpoint's metadata (a dataclass or a mapping) as a plain dict."""
+    from dataclasses import asdict, is_dataclass
+
+    if is_dataclass(metadata) and not isinstance(metadata, type):
+        return asdict(metadata)
+    if isinstance(metadata, dict):
+        return dict(metadata)
+    return {}
+
+
+def parse_network_config(text: str) -> UHMRConfig:
+    """A `UHMRConfig` from inline JSON, a .json / .yaml file, or the preset name ``demo``."""
+    text = text.strip()
+    if text == "demo":
+        return demo_config()
+    if text.startswith("{"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ModelLoadError(f"network config is not valid JSON: {e}") from e
+    else:
+        path = Path(text)
+        if not path.is_file():
+            raise ModelLoadError(f"network config file {path} does not exist")
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(path.read_text())
+        else:
+            data = json.loads(path.read_text())
+    if not isinstance(data, dict):
+        raise ModelLoadError("a network config is a mapping of UHMRConfig fields")
+    try:
+        return from_dict(UHMRConfig, data)
+    except (TypeError, ValueError) as e:
+        raise ModelLoadError(f"bad network config: {e}") from e
+
+
+def _random_network(config: UHMRConfig) -> nn.Module:
+    from model.networks.uhmr import UHMR
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(RANDOM_SEED)
+        return UHMR(config)
+
+
+def load_network(
+    checkpoint: Path | None = None,
+    official_checkpoint: Path | None = None,
+    network_config: str | None = None,
+) -> tuple[nn.Module, UHMRConfig, WeightsSource, str | None, dict[str, Any]]:
+    """The network and where its weights came from (see the module docstring for the order)."""
+    if checkpoint is not None and official_checkpoint is not None:
+        raise ModelLoadError("give a checkpoint or an official checkpoint, not both")
+    if network_config is not None and checkpoint is not None:
+        raise ModelLoadError("a checkpoint carries its own network config; do not give one too")
+    if checkpoint is None and official_checkpoint is None and network_config is None:
+        if DEMO_CHECKPOINT.is_file():
+            checkpoint = DEMO_CHECKPOINT
+    if checkpoint is not None:
+        from model.networks.checkpoint import load_checkpoint
+
+        path = Path(checkpoint)
+        if not path.is_file():
+            raise ModelLoadError(f"checkpoint {path} does not exist")
+        network, metadata = load_checkpoint(path)
+        source: WeightsSource = "demo" if path.resolve() == DEMO_CHECKPOINT else "checkpoint"
+        return network, network.config, source, str(path), _metadata_dict(metadata)
+    if official_checkpoint is not None:
+        from model.networks.official import load_official_checkpoint
+
+        path = Path(official_checkpoint)
+        if not path.is_file():
+            raise ModelLoadError(f"official checkpoint {path} does not exist")
+        network = load_official_checkpoint(path)
+        return network, network.config, "official", str(path), {}
+    config = parse_network_config(network_config) if network_config else demo_config()
+    logger.warning("!" * 80)
+    logger.warning(RANDOM_WEIGHTS_WARNING)
+    logger.warning("!" * 80)
+    return _random_network(config), config, "random", None, {}
+
+
+def load_model(
+    checkpoint: Path | None = None,
+    official_checkpoint: Path | None = None,
+    body_model: Path | None = None,
+    network_config: str | None = None,
+) -> LoadedModel:
+    """Network + body model, ready for `model.inference.Predictor`."""
+    from model.body.smpl import load_body_model
+
+    network, config, source, path, metadata = load_network(
+        checkpoint, official_checkpoint, network_config
+    )
+    if body_model is not None and not Path(body_model).is_file():
+        raise ModelLoadError(f"body model file {body_model} does not exist")
+    body = load_body_model(body_model)
+    return LoadedModel(
+        network=network,
+        body=body,
+        config=config,
+        weights=source,
+        checkpoint=path,
+        body_model=str(body_model) if body_model is not None else "default",
+        metadata=metadata,
+    )

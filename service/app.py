@@ -1,0 +1,148 @@
+"""The FastAPI app: `create_app(settings)` builds everything; the lifespan loads the model.
+
+``uvicorn service.app:create_app --factory`` (``make serve``) reads the ``UHMR_*`` environment.
+The model loads in the background so /health answers at once; /ready turns 200 after the
+model is loaded and a warm-up batch has run.
+"""
+
+import asyncio
+import logging
+import os
+from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+
+# OpenCV reads its decoder caps once, at import; images are decoded by Pillow, but keep cv2's
+# own cap far below its default of 2^30 pixels in case anything hands it a file.
+os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(64 * 1024 * 1024))
+
+from fastapi import FastAPI  # noqa: E402
+from starlette.types import ASGIApp, Message, Receive, Scope, Send  # noqa: E402
+
+from service.batching import Batcher  # noqa: E402
+from service.errors import install_error_handlers  # noqa: E402
+from service.limits import BodySizeLimit  # noqa: E402
+from service.metrics import Metrics  # noqa: E402
+from service.routes import health, reconstruct  # noqa: E402
+from service.settings import Settings  # noqa: E402
+from service.state import ServiceState  # noqa: E402
+
+logger = logging.getLogger("service")
+
+
+class RequestCounter:
+    """Counts POST /reconstruct responses by status, whichever layer produced them."""
+
+    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != "/reconstruct":
+            await self.app(scope, receive, send)
+            return
+
+        async def counting_send(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                self.metrics.requests.labels(status=str(message["status"])).inc()
+            await send(message)
+
+        await self.app(scope, receive, counting_send)
+
+
+def _load(state: ServiceState) -> None:
+    """Build the predictor and run the warm-up batch (on the inference thread)."""
+    import torch
+
+    from model.inference import Predictor
+    from model.inference.detection import HogPersonDetector
+
+    s = state.settings
+    if s.torch_threads is not None:
+        torch.set_num_threads(s.torch_threads)
+    predictor = Predictor.from_files(
+        checkpoint=s.checkpoint,
+        official_checkpoint=s.official_checkpoint,
+        body_model=s.smpl_file,
+        network_config=s.network_config,
+        device=s.device,
+        detector=HogPersonDetector() if s.detector else None,
+    )
+    info = predictor.loaded.describe()
+    if info["random_weights"]:
+        logger.warning("!" * 80)
+        logger.warning("SERVING %s", info["warning"])
+        logger.warning("!" * 80)
+    if s.warmup:
+        predictor.warm_up()
+    state.model_info = info
+    state.predictor = predictor
+
+
+async def _load_in_background(state: ServiceState) -> None:
+    try:
+        await state.batcher.run_on_worker_thread(lambda: _load(state))
+    except Exception as e:
+        state.load_error = f"{type(e).__name__}: {e}"
+        logger.exception("the model failed to load; /ready stays 503")
+        return
+    state.ready = True
+    logger.info("model ready: %s weights, %s", state.model_info.get("weights"),
+                state.model_info.get("checkpoint") or "no checkpoint")
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    state: ServiceState = app.state.uhmr
+    state.batcher.start()
+    state.loader = asyncio.get_running_loop().create_task(_load_in_background(state))
+    try:
+        yield
+    finally:
+        state.ready = False
+        if state.loader is not None and not state.loader.done():
+            state.loader.cancel()
+        await state.batcher.stop()
+        state.prepare_pool.shutdown(wait=False, cancel_futures=True)
+        state.predictor = None
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The service app; `settings` defaults to the ``UHMR_*`` environment."""
+    settings = settings if settings is not None else Settings()
+    metrics = Metrics()
+    state = ServiceState(
+        settings=settings,
+        metrics=metrics,
+        prepare_pool=ThreadPoolExecutor(settings.prepare_threads,
+                                        thread_name_prefix="uhmr-prepare"),
+    )
+    state.batcher = Batcher(
+        run_batch=state.run_batch,
+        max_batch_views=settings.max_batch_views,
+        max_delay_s=settings.max_batch_delay_ms / 1000.0,
+        max_queued_views=settings.max_queued_views,
+        metrics=metrics,
+    )
+    app = FastAPI(
+        title="U-HMR service",
+        summary="Human mesh recovery from any number of uncalibrated views",
+        description=(
+            "POST the views of one person as multipart `images` (JPEG, PNG or WebP) with "
+            "optional `boxes`; get SMPL parameters shared by all views, per-view cameras "
+            "and a GLB mesh. Concurrent requests are batched into shared forward passes."
+        ),
+        version="0.1.0",
+        lifespan=lifespan,
+        # multipart parsing: one file over the limit still parses, so it gets a clear 422
+        form_limits={"max_files": settings.max_views + 1,
+                     "max_part_size": settings.max_boxes_bytes},
+    )
+    app.state.uhmr = state
+    install_error_handlers(app)
+    app.include_router(health.router)
+    app.include_router(reconstruct.router)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes,
+                       paths=("/reconstruct",))
+    app.add_middleware(RequestCounter, metrics=metrics)
+    return app

@@ -1,0 +1,44 @@
+"""Prometheus metrics, in a registry per app (so several apps in one process stay apart).
+
+Average formed batch = ``uhmr_batch_views_sum / uhmr_batch_views_count`` views (Triton's
+inferences / executions).
+"""
+
+from dataclasses import dataclass, field
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+_LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0)
+_SIZE_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
+
+
+@dataclass
+class Metrics:
+    """The service's metrics; every name starts with ``uhmr_``."""
+
+    registry: CollectorRegistry = field(default_factory=CollectorRegistry)
+
+    def __post_init__(self) -> None:
+        r = self.registry
+        self.requests = Counter(
+            "uhmr_requests", "POST /reconstruct requests by HTTP status", ["status"], registry=r)
+        self.rejections = Counter(
+            "uhmr_rejections", "requests refused, by reason", ["reason"], registry=r)
+        self.queue_views = Gauge("uhmr_queue_depth_views", "views waiting in the queue",
+                                 registry=r)
+        self.queue_requests = Gauge("uhmr_queue_depth_requests", "requests waiting in the queue",
+                                    registry=r)
+        self.batch_views = Histogram("uhmr_batch_views", "views per forward pass",
+                                     buckets=_SIZE_BUCKETS, registry=r)
+        self.batch_requests = Histogram("uhmr_batch_requests", "requests per forward pass",
+                                        buckets=_SIZE_BUCKETS, registry=r)
+        self.queue_wait = Histogram("uhmr_queue_wait_seconds",
+                                    "time from admission to the start of the request's batch",
+                                    buckets=_LATENCY_BUCKETS, registry=r)
+        self.compute = Histogram("uhmr_compute_seconds", "forward pass and read-out per batch",
+                                 buckets=_LATENCY_BUCKETS, registry=r)
+        self.request_seconds = Histogram("uhmr_request_seconds",
+                                         "POST /reconstruct, body received to response ready",
+                                         buckets=_LATENCY_BUCKETS, registry=r)
+        self.batch_failures = Counter("uhmr_batch_failures", "forward passes that raised",
+                                      registry=r)

@@ -1,0 +1,162 @@
+"""POST /reconstruct: multipart views (+ optional boxes) -> body, cameras and GLB."""
+
+import asyncio
+import base64
+import time
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
+from fastapi.responses import JSONResponse, Response
+
+from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded, QueueFull
+from service.errors import ServiceError
+from service.images import check_box, decode_image, parse_boxes
+from service.schemas import ErrorResponse, ReconstructResponse
+from service.state import ServiceState, get_state, require_api_key
+
+if TYPE_CHECKING:
+    from model.inference import PreparedRequest, Reconstruction
+
+GLB_MEDIA_TYPE = "model/gltf-binary"
+router = APIRouter()
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorResponse, "description": text} for code, text in {
+        400: "malformed multipart, invalid JSON or a corrupt image",
+        401: "API keys are configured and none was sent",
+        413: "a file, the request, an image's pixels or the boxes field is too large",
+        415: "a file that is not JPEG, PNG or WebP (judged from its bytes)",
+        422: "no views, too many views, or a bad box",
+        429: "the queue is full; retry after Retry-After seconds",
+        500: "the batch this request ran in failed",
+        503: "the model is still loading",
+        504: "the deadline passed before the request was computed",
+    }.items()
+}
+_ERRORS[200] = {
+    "description": "the reconstruction; with `Accept: model/gltf-binary` the GLB itself",
+    "content": {GLB_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}},
+}
+
+
+def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None) -> "PreparedRequest":
+    """Decode, validate and crop on a worker thread (never on the event loop)."""
+    from model.inference import InferenceError
+
+    s = state.settings
+    boxes = parse_boxes(boxes_text, len(files), s.max_boxes_bytes)
+    images = []
+    for i, data in enumerate(files):
+        decoded = decode_image(data, f"images[{i}]", s.max_image_pixels)
+        if boxes is not None and boxes[i] is not None:
+            check_box(boxes[i], decoded.size, f"boxes[{i}]")
+        images.append(decoded.pixels)
+    assert state.predictor is not None
+    try:
+        return state.predictor.prepare(images, boxes)
+    except InferenceError as e:
+        raise ServiceError(422, "invalid_view", str(e), "images") from e
+
+
+def _respond(state: ServiceState, rec: "Reconstruction", want_glb: bool,
+             mesh: str) -> tuple[dict[str, Any], bytes | None]:
+    from model.export.glb import reconstruction_glb
+
+    body = rec.to_dict()
+    glb = reconstruction_glb(rec) if (want_glb or mesh == "glb") else None
+    return body, glb
+
+
+@router.post(
+    "/reconstruct",
+    response_model=ReconstructResponse,
+    responses=_ERRORS,
+    dependencies=[Depends(require_api_key)],
+    tags=["reconstruct"],
+    summary="Reconstruct one person from 1..UHMR_MAX_VIEWS views",
+)
+async def reconstruct(
+    request: Request,
+    images: Annotated[list[UploadFile], File(
+        description="the views of one person: JPEG, PNG or WebP (sniffed from the bytes)")],
+    boxes: Annotated[str | None, Form(
+        description="JSON array aligned with images: [x1, y1, x2, y2] in pixels of the image "
+                    "as decoded with its EXIF orientation applied, or null to detect",
+        examples=['[[250, 60, 390, 440], null]'])] = None,
+    mesh: Annotated[Literal["glb", "none"], Query(
+        description="glb: include the mesh as base64 GLB; none: parameters only")] = "glb",
+    accept: Annotated[str | None, Header(
+        description="model/gltf-binary returns the GLB file itself")] = None,
+) -> Response:
+    """One shared body (betas, pose), per-view cameras, 2D/3D joints and a GLB mesh.
+
+    Requests arriving together are batched into one forward pass (see /info).
+    """
+    start = time.monotonic()
+    state = get_state(request)
+    s = state.settings
+    if not state.ready or state.predictor is None:
+        raise ServiceError(503, "not_ready", "the model is still loading; retry shortly",
+                           headers={"Retry-After": str(s.retry_after_s)})
+    if len(images) == 0:
+        raise ServiceError(422, "no_views", "send at least one image in 'images'", "images")
+    if len(images) > s.max_views:
+        raise ServiceError(422, "too_many_views",
+                           f"got {len(images)} images; the limit is {s.max_views}", "images")
+    files = []
+    for i, upload in enumerate(images):
+        if upload.size is not None and upload.size > s.max_file_bytes:
+            raise ServiceError(413, "file_too_large",
+                               f"file is {upload.size} bytes; the limit is {s.max_file_bytes}",
+                               f"images[{i}]")
+        data = await upload.read(s.max_file_bytes + 1)
+        if len(data) > s.max_file_bytes:
+            raise ServiceError(413, "file_too_large",
+                               f"file is over the limit of {s.max_file_bytes} bytes",
+                               f"images[{i}]")
+        if not data:
+            raise ServiceError(400, "empty_file", "the file is empty", f"images[{i}]")
+        files.append(data)
+
+    loop = asyncio.get_running_loop()
+    prepared = await loop.run_in_executor(state.prepare_pool, _prepare, state, files, boxes)
+    remaining = s.request_timeout_s - (time.monotonic() - start)
+    try:
+        rec, info = await state.batcher.submit(prepared, len(files), max(remaining, 1e-3))
+    except QueueFull as e:
+        raise ServiceError(429, "queue_full", f"the service is busy ({e}); retry later",
+                           headers={"Retry-After": str(s.retry_after_s)}) from e
+    except DeadlineExceeded as e:
+        raise ServiceError(504, "deadline_exceeded",
+                           f"the request's deadline of {s.request_timeout_s} s passed "
+                           f"{'during compute' if e.computed else 'in the queue'}") from e
+    except BatchFailed as e:
+        raise ServiceError(500, "inference_failed", f"the forward pass failed: {e}") from e
+    except BatcherClosed as e:
+        raise ServiceError(503, "not_ready", str(e),
+                           headers={"Retry-After": str(s.retry_after_s)}) from e
+
+    want_glb = accept is not None and GLB_MEDIA_TYPE in accept
+    body, glb = await loop.run_in_executor(state.prepare_pool, _respond, state, rec, want_glb,
+                                           mesh)
+    total_ms = (time.monotonic() - start) * 1000.0
+    timing = {"queue_ms": info.queue_s * 1000.0, "inference_ms": info.compute_s * 1000.0,
+              "total_ms": total_ms}
+    batch = {"requests": info.batch_requests, "views": info.batch_views}
+    state.metrics.request_seconds.observe(total_ms / 1000.0)
+    if want_glb and glb is not None:
+        headers = {
+            "X-UHMR-Queue-Ms": f"{timing['queue_ms']:.3f}",
+            "X-UHMR-Inference-Ms": f"{timing['inference_ms']:.3f}",
+            "X-UHMR-Total-Ms": f"{total_ms:.3f}",
+            "X-UHMR-Batch-Requests": str(info.batch_requests),
+            "X-UHMR-Batch-Views": str(info.batch_views),
+        }
+        return Response(glb, media_type=GLB_MEDIA_TYPE, headers=headers)
+    body["mesh_glb_base64"] = base64.b64encode(glb).decode() if glb is not None else None
+    body["timing"] = timing
+    body["batch"] = batch
+    body["model"] = {"weights": state.model_info.get("weights"),
+                     "random_weights": bool(state.model_info.get("random_weights"))}
+    checked = ReconstructResponse.model_validate(body)
+    return JSONResponse(checked.model_dump(mode="json", exclude_none=True))

@@ -1,0 +1,148 @@
+"""Response schemas of the API (pydantic), with the example shown on the OpenAPI page.
+
+Frames: cameras use OpenCV axes (x right, y down, z forward); the body frame is SMPL's (metres,
+y up, facing +z) with ``global_orient = I``. A body point X is seen by view v at
+``X_cam = body_to_camera_rotation @ X + body_to_camera_translation``.
+"""
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec2 = list[float]
+Vec3 = list[float]
+Mat3 = list[list[float]]
+
+
+class ErrorDetail(BaseModel):
+    code: str = Field(description="stable machine-readable code, e.g. box_outside_image")
+    message: str = Field(description="what was wrong and what to do")
+    field: str | None = Field(None, description="the offending field, e.g. images[2] or boxes[0]")
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorDetail
+
+
+class CropCameraPublic(BaseModel):
+    """The network's own camera: focal 5000 px at a 256-pixel crop, centre at the crop centre."""
+
+    translation: Vec3 = Field(description="cam_t (tx, ty, 2f/(256 s)), metres: added to the "
+                                          "body posed with this view's root orientation")
+    intrinsics: Mat3 = Field(description="K in 256-pixel crop coordinates")
+    intrinsics_full_image: Mat3 = Field(
+        description="the same camera's exact K in full-image pixels (focal 5000 b/256, "
+                    "principal point at the crop box centre)")
+    body_to_camera_translation: Vec3 = Field(description="t of X_cam = R X_body + t, metres")
+
+
+class FullImageCameraPublic(BaseModel):
+    """CLIFF's full-image camera: focal 5000/256 * max(W, H), principal point at the centre."""
+
+    translation: Vec3 = Field(description="cam_t for this camera, metres (CLIFF eq. 1)")
+    intrinsics: Mat3 = Field(description="K in full-image pixels")
+    body_to_camera_translation: Vec3 = Field(description="t of X_cam = R X_body + t, metres")
+
+
+class ViewPublic(BaseModel):
+    """One view's results."""
+
+    image_size: list[int] = Field(description="(W, H) of the image as decoded, EXIF applied")
+    box: list[float] = Field(description="person box used [x1, y1, x2, y2], full-image pixels")
+    box_source: Literal["given", "detected", "full_image"] = Field(
+        description="given by the client, found by the HOG detector, or the whole image")
+    crop_box: list[float] = Field(
+        description="the square crop the network read (1.2 x the box's longer side), pixels")
+    global_orient_rotmat: Mat3 = Field(description="root orientation in this camera (3x3)")
+    global_orient_aa: Vec3 = Field(description="root orientation, axis-angle, radians")
+    weak_cam: Vec3 = Field(description="weak-perspective (s, tx, ty), normalised crop units")
+    body_to_camera_rotation: Mat3 = Field(description="R of X_cam = R X_body + t")
+    crop_camera: CropCameraPublic
+    full_image_camera: FullImageCameraPublic
+    keypoints_2d: list[Vec2] = Field(description="17 H36M joints, full-image pixels")
+    joints_3d: list[Vec3] = Field(
+        description="17 H36M joints in the full-image camera's frame, metres")
+
+
+class TimingPublic(BaseModel):
+    queue_ms: float = Field(description="waiting for a batch")
+    inference_ms: float = Field(description="the batch's forward pass and read-out")
+    total_ms: float = Field(description="body received to response ready")
+
+
+class BatchPublic(BaseModel):
+    requests: int = Field(description="requests in the forward pass this one ran in")
+    views: int = Field(description="views in that forward pass")
+
+
+class ReconstructResponse(BaseModel):
+    """One person reconstructed from all its views."""
+
+    model_config = ConfigDict(json_schema_extra={"example": {
+        "betas": [0.1] * 10,
+        "body_pose_aa": [[0.0, 0.0, 0.0]] * 23,
+        "body_pose_rotmat": [[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]] * 23,
+        "joints_3d_body": [[0.0, 0.0, 0.0]] * 17,
+        "root_joint": [0.0, -0.2, 0.0],
+        "views": [{
+            "image_size": [640, 480],
+            "box": [250.0, 60.0, 390.0, 440.0],
+            "box_source": "given",
+            "crop_box": [92.0, 22.0, 548.0, 478.0],
+            "global_orient_rotmat": [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+            "global_orient_aa": [3.1416, 0.0, 0.0],
+            "weak_cam": [0.9, 0.0, 0.1],
+            "body_to_camera_rotation": [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+            "crop_camera": {
+                "translation": [0.0, 0.1, 43.4],
+                "intrinsics": [[5000.0, 0.0, 128.0], [0.0, 5000.0, 128.0], [0.0, 0.0, 1.0]],
+                "intrinsics_full_image": [[8906.0, 0.0, 320.0], [0.0, 8906.0, 250.0],
+                                          [0.0, 0.0, 1.0]],
+                "body_to_camera_translation": [0.0, -0.3, 43.4],
+            },
+            "full_image_camera": {
+                "translation": [0.0, 0.12, 24.4],
+                "intrinsics": [[12500.0, 0.0, 320.0], [0.0, 12500.0, 240.0], [0.0, 0.0, 1.0]],
+                "body_to_camera_translation": [0.0, -0.28, 24.4],
+            },
+            "keypoints_2d": [[320.0, 250.0]] * 17,
+            "joints_3d": [[0.0, 0.1, 24.4]] * 17,
+        }],
+        "mesh_glb_base64": "Z2xURgIAAAA...",
+        "timing": {"queue_ms": 4.2, "inference_ms": 61.0, "total_ms": 80.3},
+        "batch": {"requests": 3, "views": 9},
+        "model": {"weights": "demo", "random_weights": False},
+    }})
+
+    betas: list[float] = Field(description="10 shape coefficients, shared by all views")
+    body_pose_aa: list[Vec3] = Field(description="23 parent-relative joint rotations, "
+                                                 "axis-angle, radians (SMPL order)")
+    body_pose_rotmat: list[Mat3] = Field(description="the same 23 rotations as 3x3 matrices")
+    joints_3d_body: list[Vec3] = Field(description="17 H36M joints in the body frame, metres")
+    root_joint: Vec3 = Field(description="SMPL joint 0 (pelvis) in the body frame, metres")
+    views: list[ViewPublic] = Field(description="per view, in upload order")
+    mesh_glb_base64: str | None = Field(
+        None, description="the body mesh and one camera per view as base64 GLB; "
+                          "absent with mesh=none")
+    timing: TimingPublic
+    batch: BatchPublic
+    model: dict[str, object] = Field(description="weights source; random_weights is a warning")
+
+
+class HealthResponse(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class ReadyResponse(BaseModel):
+    ready: bool
+    detail: str
+
+
+class InfoResponse(BaseModel):
+    """What the service runs and its limits."""
+
+    model: dict[str, object] = Field(description="weights, checkpoint, body model, config")
+    warning: str | None = Field(description="set when the network has random weights")
+    limits: dict[str, object]
+    batching: dict[str, object]
+    ready: bool

@@ -1,0 +1,78 @@
+"""Service settings: environment variables with the prefix ``UHMR_`` (e.g. ``UHMR_MAX_VIEWS``).
+
+Built in `service.app.create_app`, never at import time; tests pass their own `Settings`.
+"""
+
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+MIB = 1024 * 1024
+
+
+class Settings(BaseSettings):
+    """Every knob of the service; the README's "Service" section lists them with defaults."""
+
+    model_config = SettingsConfigDict(env_prefix="UHMR_", extra="ignore", frozen=True)
+
+    # Model
+    checkpoint: Path | None = Field(
+        default=None, description="our checkpoint (.safetensors); default: the demo checkpoint")
+    official_checkpoint: Path | None = Field(
+        default=None, description="an official U-HMR release file (.pth.tar) instead of ours")
+    smpl_file: Path | None = Field(
+        default=None, description="SMPL model file (.pkl or .npz); default: the free body")
+    network_config: str | None = Field(
+        default=None, description="random weights of this UHMRConfig (inline JSON, a file, or "
+                                  "'demo'); for tests and benchmarks")
+    device: str = Field(default="cpu", description="torch device, e.g. cpu or cuda:0")
+    torch_threads: int | None = Field(
+        default=None, ge=1, description="torch intra-op threads; default: torch's choice")
+    detector: bool = Field(default=True, description="HOG person box when none is given")
+    warmup: bool = Field(default=True, description="warm-up batch before /ready turns 200")
+
+    # Limits
+    max_views: int = Field(default=16, ge=1, description="images per request")
+    max_file_bytes: int = Field(default=10 * MIB, ge=1, description="bytes per image file")
+    max_request_bytes: int = Field(
+        default=64 * MIB, ge=1, description="bytes per request body, counted while streaming")
+    max_image_pixels: int = Field(
+        default=25_000_000, ge=1, description="width x height per image, read from the header")
+    max_boxes_bytes: int = Field(
+        default=16 * 1024, ge=2, description="bytes of the boxes JSON field")
+
+    # Batching and admission
+    max_batch_views: int = Field(
+        default=32, ge=1, description="views per forward pass; a larger request runs alone; "
+                                      "1 turns batching off")
+    max_batch_delay_ms: float = Field(
+        default=10.0, ge=0, description="how long the oldest queued request waits for company")
+    max_queued_views: int = Field(
+        default=256, ge=1, description="views waiting in the queue; beyond it 429 at once")
+    request_timeout_s: float = Field(
+        default=60.0, gt=0, description="deadline per request; still queued after it -> 504")
+    retry_after_s: int = Field(default=1, ge=0, description="Retry-After of 429 and 503")
+    prepare_threads: int = Field(
+        default=2, ge=1, description="threads decoding and cropping images")
+
+    # Access
+    api_keys: Annotated[tuple[str, ...], NoDecode] = Field(
+        default=(), description="comma-separated Bearer keys for /reconstruct and /info; "
+                                "empty: no keys needed")
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, value: object) -> object:
+        if isinstance(value, str):
+            return tuple(k.strip() for k in value.split(",") if k.strip())
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> "Settings":
+        if self.checkpoint is not None and self.official_checkpoint is not None:
+            raise ValueError("set UHMR_CHECKPOINT or UHMR_OFFICIAL_CHECKPOINT, not both")
+        if self.max_file_bytes > self.max_request_bytes:
+            raise ValueError("UHMR_MAX_FILE_BYTES must not exceed UHMR_MAX_REQUEST_BYTES")
+        return self

@@ -1,0 +1,63 @@
+"""What one app instance holds: settings, metrics, the batcher, the predictor once loaded."""
+
+import asyncio
+import hmac
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from fastapi import Request
+
+from service.errors import ServiceError
+from service.metrics import Metrics
+from service.settings import Settings
+
+if TYPE_CHECKING:
+    from model.inference import Predictor, PreparedRequest, Reconstruction
+    from service.batching import Batcher
+
+
+@dataclass
+class ServiceState:
+    """Created by `service.app.create_app`; the lifespan fills in the predictor."""
+
+    settings: Settings
+    metrics: Metrics
+    prepare_pool: ThreadPoolExecutor
+    batcher: "Batcher[PreparedRequest, Reconstruction]" = field(init=False)
+    predictor: "Predictor | None" = None
+    model_info: dict[str, Any] = field(default_factory=dict)
+    ready: bool = False
+    load_error: str | None = None
+    loader: "asyncio.Task[None] | None" = None
+
+
+    def run_batch(self, requests: "Sequence[PreparedRequest]") -> "list[Reconstruction]":
+        """The batcher's forward pass (inference thread)."""
+        if self.predictor is None:
+            raise RuntimeError("the model is not loaded")
+        return self.predictor.run(requests)
+
+
+def get_state(request: Request) -> ServiceState:
+    state: ServiceState = request.app.state.uhmr
+    return state
+
+
+def require_api_key(request: Request) -> None:
+    """401 unless ``Authorization: Bearer <key>`` names a configured key (none = open)."""
+    keys = get_state(request).settings.api_keys
+    if not keys:
+        return
+    header = request.headers.get("authorization", "")
+    scheme, _, token = header.partition(" ")
+    token = token.strip()
+    if scheme.lower() == "bearer" and token:
+        # compare against every key so the timing does not reveal which one matched
+        matched = [hmac.compare_digest(token.encode(), k.encode()) for k in keys]
+        if any(matched):
+            return
+    get_state(request).metrics.rejections.labels(reason="unauthorized").inc()
+    raise ServiceError(401, "unauthorized", "send a valid API key as 'Authorization: Bearer "
+                       "<key>'", "Authorization", headers={"WWW-Authenticate": "Bearer"})

@@ -1,0 +1,63 @@
+"""A real uvicorn serving the app with a tiny random network and a tiny body (session-wide)."""
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from service.app import create_app
+from service.settings import Settings
+from tests.integration.service.support import TINY_NETWORK, live_server, write_tiny_body
+
+API_KEY = "test-key-123"
+
+
+@pytest.fixture(scope="session")
+def tiny_body(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_tiny_body(tmp_path_factory.mktemp("body") / "tiny_body.npz")
+
+
+def tiny_settings(tiny_body: Path, **overrides: object) -> Settings:
+    """Settings for a fast test server; `overrides` are Settings fields."""
+    base: dict[str, object] = {
+        "smpl_file": tiny_body,
+        "network_config": TINY_NETWORK,
+        "torch_threads": 1,
+        "detector": True,
+    }
+    return Settings(**(base | overrides))  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="session")
+def server(tiny_body: Path) -> Iterator[str]:
+    """The main test server: API key required, small byte and pixel caps."""
+    settings = tiny_settings(
+        tiny_body,
+        api_keys=(API_KEY,),
+        max_file_bytes=300_000,
+        max_request_bytes=3_000_000,
+        max_image_pixels=200_000,
+        max_boxes_bytes=2_000,
+        max_batch_delay_ms=30.0,
+        max_batch_views=64,
+        max_queued_views=1024,
+    )
+    app = create_app(settings)
+    with live_server(app) as url:
+        yield url
+
+
+@pytest.fixture(scope="session")
+def app_state(server: str) -> object:
+    """The running app's ServiceState (for fault injection)."""
+    from tests.integration.service.support import running_apps
+
+    return running_apps[server].state.uhmr
+
+
+@pytest.fixture()
+def client(server: str) -> Iterator[httpx.Client]:
+    headers = {"Authorization": f"Bearer {API_KEY}"}
+    with httpx.Client(base_url=server, headers=headers, timeout=60) as c:
+        yield c

@@ -1,0 +1,116 @@
+"""Shared helpers for the service and CLI tests: a tiny body file, a tiny network config,
+test images, and a real uvicorn server on a free loopback port (in a thread)."""
+
+import io
+import json
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from model.body.joints import SMPL_PARENTS
+
+# A few thousand parameters: fast enough for dozens of requests on 2 cores.
+TINY_NETWORK = json.dumps({
+    "backbone": {"kind": "resnet", "resnet": {"depth": 18, "width": 8}},
+    "image_size": 64,
+    "decoder": {"dim": 32, "depth": 1, "heads": 2, "dim_head": 16, "mlp_dim": 32},
+    "position": {"hidden_mult": 1},
+    "camera": {"hidden_dim": 32, "dropout": 0.0},
+})
+
+
+def write_tiny_body(path: Path, seed: int = 0) -> Path:
+    """An SMPL-layout .npz on a coarse sphere-ish body: 24 joints, 10 betas, skinning weights."""
+    import trimesh
+
+    rng = np.random.default_rng(seed)
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    v = np.asarray(sphere.vertices) * np.array([0.25, 0.85, 0.15])  # a tall ellipsoid, metres
+    m = len(v)
+    joints = np.stack([np.array([0.0, -0.8 + 1.6 * j / 23, 0.0]) for j in range(24)])
+    dist = np.linalg.norm(v[:, None] - joints[None], axis=-1)  # (M, 24)
+    weights = np.exp(-dist / 0.1)
+    weights /= weights.sum(axis=1, keepdims=True)
+    j_reg = np.zeros((24, m))
+    nearest = np.argsort(dist, axis=0)[:6]  # (6, 24): each joint = mean of its 6 nearest
+    for j in range(24):
+        j_reg[j, nearest[:, j]] = 1.0 / 6
+    np.savez(
+        path,
+        v_template=v,
+        shapedirs=rng.normal(scale=0.01, size=(m, 3, 10)),
+        J_regressor=j_reg,
+        weights=weights,
+        parents=np.asarray(SMPL_PARENTS),
+        f=np.asarray(sphere.faces, dtype=np.int64),
+    )
+    return path
+
+
+def person_image(w: int = 160, h: int = 200, seed: int = 0, fmt: str = "JPEG") -> bytes:
+    """A cluttered background with a stick figure; encoded bytes."""
+    rng = np.random.default_rng(seed)
+    base = rng.integers(0, 255, (h // 8 + 1, w // 8 + 1, 3), dtype=np.uint8)
+    image = Image.fromarray(base).resize((w, h))
+    draw = ImageDraw.Draw(image)
+    cx = w // 2
+    draw.ellipse((cx - 12, 20, cx + 12, 44), fill=(230, 190, 160))
+    draw.line((cx, 44, cx, 120), fill=(40, 40, 200), width=10)
+    draw.line((cx - 35, 70, cx + 35, 70), fill=(40, 40, 200), width=8)
+    draw.line((cx, 120, cx - 25, 185), fill=(30, 30, 30), width=9)
+    draw.line((cx, 120, cx + 25, 185), fill=(30, 30, 30), width=9)
+    buf = io.BytesIO()
+    image.save(buf, format=fmt)
+    return buf.getvalue()
+
+
+running_apps: dict[str, Any] = {}  # base URL -> the app served there (for fault injection)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def live_server(app: Any, timeout_s: float = 60.0, wait_ready: bool = True) -> Iterator[str]:
+    """Serve `app` with uvicorn on 127.0.0.1:<free port> in a thread; yields the base URL.
+
+    Waits for /ready to answer 200 (or only /health with ``wait_ready=False``).
+    """
+    import httpx
+    import uvicorn
+
+    port = free_port()
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                            lifespan="on", timeout_keep_alive=30)
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    running_apps[url] = app
+    probe = "/ready" if wait_ready else "/health"
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            try:
+                if httpx.get(url + probe, timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline or not thread.is_alive():
+                raise RuntimeError("the service did not become ready")
+            time.sleep(0.05)
+        yield url
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+        running_apps.pop(url, None)

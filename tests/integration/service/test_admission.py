@@ -1,0 +1,98 @@
+"""Admission and failure paths on their own small servers: 429, 504, 500, 503."""
+
+import asyncio
+import re
+from pathlib import Path
+
+import httpx
+import pytest
+
+from service.app import create_app
+from tests.integration.service.conftest import tiny_settings
+from tests.integration.service.support import live_server, person_image, running_apps
+
+
+def _files(n: int) -> list[tuple[str, tuple[str, bytes, str]]]:
+    return [("images", (f"{i}.jpg", person_image(seed=i), "image/jpeg")) for i in range(n)]
+
+
+def _metric(text: str, line: str) -> float:
+    match = re.search(rf"^{re.escape(line)} (\S+)$", text, re.M)
+    return float(match.group(1)) if match else 0.0
+
+
+def test_overload_gets_429_with_retry_after(tiny_body: Path) -> None:
+    settings = tiny_settings(tiny_body, max_queued_views=3, max_batch_views=1,
+                             max_batch_delay_ms=0.0, retry_after_s=2, detector=False)
+    with live_server(create_app(settings)) as url:
+        async def main() -> list[httpx.Response]:
+            async with httpx.AsyncClient(base_url=url, timeout=120,
+                                         limits=httpx.Limits(max_connections=64)) as c:
+                return await asyncio.gather(*[
+                    c.post("/reconstruct", files=_files(2), params={"mesh": "none"})
+                    for _ in range(24)])
+
+        responses = asyncio.run(main())
+        codes = [r.status_code for r in responses]
+        assert set(codes) <= {200, 429} and 429 in codes and 200 in codes, codes
+        refused = next(r for r in responses if r.status_code == 429)
+        assert refused.headers["retry-after"] == "2"
+        assert refused.json()["error"]["code"] == "queue_full"
+        metrics = httpx.get(url + "/metrics").text
+        assert _metric(metrics, 'uhmr_rejections_total{reason="queue_full"}') == codes.count(429)
+        assert _metric(metrics, 'uhmr_requests_total{status="429"}') == codes.count(429)
+        assert httpx.get(url + "/ready").status_code == 200
+
+
+def test_deadline_in_the_queue_gets_504_and_is_not_computed(tiny_body: Path) -> None:
+    settings = tiny_settings(tiny_body, request_timeout_s=0.2, max_batch_delay_ms=2000.0,
+                             max_batch_views=64, detector=False)
+    with live_server(create_app(settings)) as url:
+        r = httpx.post(url + "/reconstruct", files=_files(1), timeout=30)
+        assert r.status_code == 504, r.text
+        assert r.json()["error"]["code"] == "deadline_exceeded"
+        assert "in the queue" in r.json()["error"]["message"]
+        metrics = httpx.get(url + "/metrics").text
+        assert _metric(metrics, "uhmr_batch_views_count") == 0  # never reached a forward pass
+        assert _metric(metrics, 'uhmr_rejections_total{reason="deadline"}') == 1
+
+
+def test_a_failing_batch_fails_its_requests_and_the_service_stays_ready(
+        tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = tiny_settings(tiny_body, detector=False)
+    with live_server(create_app(settings)) as url:
+        predictor = running_apps[url].state.uhmr.predictor
+        real_run = predictor.run
+        calls = {"n": 0}
+
+        def flaky_run(requests: object) -> object:
+            calls["n"] += 1
+            if calls["n"] == 1:
+                raise RuntimeError("simulated out-of-memory")
+            return real_run(requests)
+
+        monkeypatch.setattr(predictor, "run", flaky_run)
+        r = httpx.post(url + "/reconstruct", files=_files(2), timeout=30)
+        assert r.status_code == 500 and r.json()["error"]["code"] == "inference_failed"
+        assert "simulated" in r.json()["error"]["message"]
+        assert httpx.get(url + "/ready").status_code == 200
+        r = httpx.post(url + "/reconstruct", files=_files(2), params={"mesh": "none"},
+                       timeout=30)
+        assert r.status_code == 200, r.text
+        assert _metric(httpx.get(url + "/metrics").text, "uhmr_batch_failures_total") == 1
+
+
+def test_not_ready_until_the_model_loads(tiny_body: Path, tmp_path: Path) -> None:
+    settings = tiny_settings(tiny_body, network_config=None,
+                             checkpoint=tmp_path / "missing.safetensors")
+    with live_server(create_app(settings), wait_ready=False) as url:
+        for _ in range(100):
+            ready = httpx.get(url + "/ready")
+            if "failed" in ready.json()["detail"]:
+                break
+            asyncio.run(asyncio.sleep(0.05))
+        assert ready.status_code == 503 and "missing.safetensors" in ready.json()["detail"]
+        assert "retry-after" in ready.headers
+        assert httpx.get(url + "/health").status_code == 200
+        r = httpx.post(url + "/reconstruct", files=_files(1))
+        assert r.status_code == 503 and r.json()["error"]["code"] == "not_ready"

@@ -1,0 +1,126 @@
+"""POST /reconstruct against a real uvicorn: view counts, boxes, GLB, concurrency, docs."""
+
+import asyncio
+import base64
+import re
+
+import httpx
+import numpy as np
+import pytest
+
+from model.export.glb import read_glb
+from service.schemas import ReconstructResponse
+from tests.integration.glb_validation import validate_glb
+from tests.integration.service.conftest import API_KEY
+from tests.integration.service.support import person_image
+
+W, H = 160, 200
+
+
+def _files(n: int, seed: int = 0) -> list[tuple[str, tuple[str, bytes, str]]]:
+    fmts = ["JPEG", "PNG", "WEBP"]
+    # Names and content types lie on purpose: the service sniffs the bytes.
+    return [("images", (f"view{i}.bin", person_image(W, H, seed + i, fmts[i % 3]),
+                        "application/octet-stream")) for i in range(n)]
+
+
+@pytest.mark.parametrize("views", [1, 3, 8, 16])
+def test_views_with_and_without_boxes(client: httpx.Client, views: int) -> None:
+    boxes = [[10 + i, 12, 150, 190] if i % 2 == 0 else None for i in range(views)]
+    import json
+
+    r = client.post("/reconstruct", files=_files(views), data={"boxes": json.dumps(boxes)})
+    assert r.status_code == 200, r.text
+    body = ReconstructResponse.model_validate(r.json())
+    assert len(body.views) == views and len(body.betas) == 10
+    assert len(body.body_pose_aa) == 23 and len(body.body_pose_rotmat) == 23
+    for i, view in enumerate(body.views):
+        assert view.image_size == [W, H]
+        if boxes[i] is not None:
+            assert view.box_source == "given" and view.box == boxes[i]
+        else:
+            assert view.box_source in ("detected", "full_image")
+        assert np.asarray(view.keypoints_2d).shape == (17, 2)
+        assert np.asarray(view.joints_3d).shape == (17, 3)
+        k = np.asarray(view.full_image_camera.intrinsics)
+        assert k[0, 2] == pytest.approx(W / 2) and k[1, 2] == pytest.approx(H / 2)
+    assert body.batch.views >= views and body.batch.requests >= 1
+    assert body.timing.total_ms >= body.timing.inference_ms > 0
+    assert body.model["random_weights"] is True
+    glb = read_glb(base64.b64decode(body.mesh_glb_base64 or ""))
+    assert len(glb.cameras) == views
+    assert glb.extras["betas"] == pytest.approx(body.betas)
+
+
+def test_without_boxes_and_without_mesh(client: httpx.Client) -> None:
+    r = client.post("/reconstruct", files=_files(2), params={"mesh": "none"})
+    assert r.status_code == 200, r.text
+    data = r.json()
+    assert "mesh_glb_base64" not in data
+    assert {v["box_source"] for v in data["views"]} <= {"detected", "full_image"}
+
+
+def test_accept_glb_returns_the_file_itself(client: httpx.Client, tiny_body: object) -> None:
+    r = client.post("/reconstruct", files=_files(3),
+                    headers={"Accept": "model/gltf-binary"})
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "model/gltf-binary"
+    assert int(r.headers["x-uhmr-batch-views"]) >= 3
+    glb = read_glb(r.content)
+    body = np.load(str(tiny_body))
+    assert glb.vertices.shape == body["v_template"].shape  # the body mesh, all vertices
+    np.testing.assert_array_equal(glb.faces, body["f"])
+    assert len(glb.cameras) == 3
+    (report,) = validate_glb([r.content])
+    assert report["numErrors"] == 0, report["messages"]
+
+
+def _histogram_count_above_one(metrics: str, name: str) -> float:
+    """Observations of histogram `name` greater than 1 (count minus the le="1.0" bucket)."""
+    count = float(re.search(rf"^{name}_count (\S+)$", metrics, re.M).group(1))  # type: ignore[union-attr]
+    le1 = float(re.search(rf'^{name}_bucket{{le="1.0"}} (\S+)$', metrics, re.M).group(1))  # type: ignore[union-attr]
+    return count - le1
+
+
+def test_concurrent_mixed_requests_all_succeed_and_share_batches(server: str) -> None:
+    rng = np.random.default_rng(0)
+    counts = [int(v) for v in rng.integers(1, 9, size=32)]
+    payloads = [_files(v, seed=i) for i, v in enumerate(counts)]
+
+    async def main() -> list[httpx.Response]:
+        headers = {"Authorization": f"Bearer {API_KEY}"}
+        limits = httpx.Limits(max_connections=64)
+        async with httpx.AsyncClient(base_url=server, headers=headers, timeout=120,
+                                     limits=limits) as c:
+            return await asyncio.gather(*[
+                c.post("/reconstruct", files=p, params={"mesh": "none"}) for p in payloads
+            ])
+
+    before = httpx.get(server + "/metrics").text
+    responses = asyncio.run(main())
+    assert [r.status_code for r in responses] == [200] * 32, [r.text for r in responses][:3]
+    for r, v in zip(responses, counts, strict=True):
+        assert len(r.json()["views"]) == v
+    assert max(r.json()["batch"]["requests"] for r in responses) > 1
+    after = httpx.get(server + "/metrics").text
+    grew = (_histogram_count_above_one(after, "uhmr_batch_requests")
+            - _histogram_count_above_one(before, "uhmr_batch_requests"))
+    assert grew >= 1  # /metrics saw batches of more than one request
+    assert 'uhmr_requests_total{status="200"}' in after
+
+
+def test_health_ready_info_docs(server: str, client: httpx.Client) -> None:
+    assert httpx.get(server + "/health").json() == {"status": "ok"}  # open, no key
+    assert httpx.get(server + "/ready").status_code == 200
+    assert httpx.get(server + "/metrics").status_code == 200
+    info = client.get("/info").json()
+    assert info["model"]["random_weights"] is True and "RANDOM WEIGHTS" in info["warning"]
+    assert info["limits"]["max_views"] == 16 and info["model"]["body_model"].endswith(".npz")
+    docs = httpx.get(server + "/docs")
+    assert docs.status_code == 200 and "swagger" in docs.text.lower()
+    spec = httpx.get(server + "/openapi.json").json()
+    post = spec["paths"]["/reconstruct"]["post"]
+    assert "multipart/form-data" in post["requestBody"]["content"]
+    assert "model/gltf-binary" in post["responses"]["200"]["content"]
+    example = spec["components"]["schemas"]["ReconstructResponse"]["example"]
+    ReconstructResponse.model_validate(example)

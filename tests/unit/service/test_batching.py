@@ -1,0 +1,156 @@
+"""The dynamic batcher: whole requests, view budget, bounded queue, deadlines, failures."""
+
+import asyncio
+import threading
+from collections.abc import Sequence
+
+import pytest
+
+from service.batching import Batcher, BatchFailed, DeadlineExceeded, QueueFull
+from service.metrics import Metrics
+
+
+class Recorder:
+    """run_batch that records each batch's payloads; can be held closed or made to fail."""
+
+    def __init__(self) -> None:
+        self.batches: list[list[str]] = []
+        self.gate = threading.Event()
+        self.gate.set()
+        self.fail_on: str | None = None
+
+    def __call__(self, payloads: Sequence[str]) -> list[str]:
+        self.gate.wait(timeout=10)
+        self.batches.append(list(payloads))
+        if self.fail_on is not None and self.fail_on in payloads:
+            raise RuntimeError("boom")
+        return [p.upper() for p in payloads]
+
+
+def _batcher(rec: Recorder, **kw: float) -> Batcher[str, str]:
+    args = {"max_batch_views": 8, "max_delay_s": 0.05, "max_queued_views": 64} | kw
+    return Batcher(run_batch=rec, metrics=Metrics(), **args)  # type: ignore[arg-type]
+
+
+async def _submit_all(b: Batcher[str, str], items: list[tuple[str, int]],
+                      timeout: float = 10.0) -> list[object]:
+    tasks = [asyncio.create_task(b.submit(p, v, timeout)) for p, v in items]
+    return await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def test_concurrent_requests_share_batches_within_the_view_budget() -> None:
+    async def main() -> tuple[Recorder, list[object]]:
+        rec = Recorder()
+        b = _batcher(rec)
+        b.start()
+        rec.gate.clear()  # hold the first batch so the rest queue up behind it
+        first = asyncio.create_task(b.submit("a", 1, 10))
+        await asyncio.sleep(0.1)
+        items = [("b", 3), ("c", 2), ("d", 4), ("e", 1), ("f", 8), ("g", 9)]
+        rest = asyncio.create_task(_submit_all(b, items))
+        await asyncio.sleep(0.1)
+        rec.gate.set()
+        out = [await first, *await rest]
+        await b.stop()
+        return rec, out
+
+    rec, out = asyncio.run(main())
+    views = {"a": 1, "b": 3, "c": 2, "d": 4, "e": 1, "f": 8, "g": 9}
+    assert [r[0] for r in out] == ["A", "B", "C", "D", "E", "F", "G"]  # type: ignore[index]
+    assert sorted(p for batch in rec.batches for p in batch) == sorted(views)  # each once
+    for batch in rec.batches:
+        total = sum(views[p] for p in batch)
+        assert total <= 8 or len(batch) == 1  # the 9-view request runs alone
+    assert any(len(batch) > 1 for batch in rec.batches)
+    assert rec.batches[1] == ["b", "c"]  # FIFO: d (4) does not fit after b + c (5)
+    infos = [r[1] for r in out]  # type: ignore[index]
+    assert all(i.batch_views == sum(views[p] for p in batch)  # type: ignore[attr-defined]
+               for i, batch in zip(infos[1:3], [rec.batches[1]] * 2, strict=True))
+
+
+def test_full_queue_rejects_at_once() -> None:
+    async def main() -> list[object]:
+        rec = Recorder()
+        b = _batcher(rec, max_queued_views=4)
+        b.start()
+        rec.gate.clear()
+        running = asyncio.create_task(b.submit("a", 1, 10))
+        await asyncio.sleep(0.1)  # "a" is computing, the queue is empty
+        queued = asyncio.create_task(_submit_all(b, [("b", 3), ("c", 1)]))
+        await asyncio.sleep(0.05)
+        assert b.queued_views == 4
+        with pytest.raises(QueueFull):
+            await b.submit("d", 1, 10)
+        assert b.metrics.rejections.labels(reason="queue_full")._value.get() == 1
+        rec.gate.set()
+        await running
+        out = await queued
+        await b.stop()
+        return out
+
+    out = asyncio.run(main())
+    assert [r[0] for r in out] == ["B", "C"]  # type: ignore[index]
+
+
+def test_expired_requests_are_not_computed() -> None:
+    async def main() -> tuple[Recorder, list[object]]:
+        rec = Recorder()
+        b = _batcher(rec)
+        b.start()
+        rec.gate.clear()
+        running = asyncio.create_task(b.submit("slow", 1, 10))
+        await asyncio.sleep(0.1)
+        waiting = asyncio.create_task(_submit_all(b, [("late", 1)], timeout=0.05))
+        await asyncio.sleep(0.2)
+        rec.gate.set()
+        await running
+        out = await waiting
+        after = await b.submit("next", 1, 10)
+        await b.stop()
+        return rec, [*out, after]
+
+    rec, out = asyncio.run(main())
+    assert isinstance(out[0], DeadlineExceeded) and not out[0].computed
+    assert all("late" not in batch for batch in rec.batches)
+    assert out[1][0] == "NEXT"  # type: ignore[index]
+
+
+def test_a_failing_batch_fails_only_its_requests() -> None:
+    async def main() -> list[object]:
+        rec = Recorder()
+        rec.fail_on = "bad"
+        b = _batcher(rec, max_batch_views=2)
+        b.start()
+        out = await _submit_all(b, [("bad", 1), ("peer", 1), ("ok", 2)])
+        again = await b.submit("fine", 1, 10)
+        await b.stop()
+        assert b.metrics.batch_failures._value.get() == 1
+        return [*out, again]
+
+    out = asyncio.run(main())
+    assert isinstance(out[0], BatchFailed) and isinstance(out[1], BatchFailed)
+    assert out[2][0] == "OK" and out[3][0] == "FINE"  # type: ignore[index]
+
+
+def test_batching_off_runs_one_request_per_pass() -> None:
+    async def main() -> Recorder:
+        rec = Recorder()
+        b = _batcher(rec, max_batch_views=1)
+        b.start()
+        await _submit_all(b, [(str(i), 1 + i % 3) for i in range(6)])
+        await b.stop()
+        return rec
+
+    rec = asyncio.run(main())
+    assert all(len(batch) == 1 for batch in rec.batches) and len(rec.batches) == 6
+
+
+def test_submit_before_start_is_refused() -> None:
+    from service.batching import BatcherClosed
+
+    async def main() -> None:
+        b = _batcher(Recorder())
+        with pytest.raises(BatcherClosed):
+            await b.submit("x", 1, 1)
+
+    asyncio.run(main())
