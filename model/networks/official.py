@@ -138,6 +138,7 @@ def check_official_shapes(model: UHMR,
     ours = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     mapping: dict[str, str] = {}
     unexpected, misshaped = [], []
+    present = set()
     for key, shape in official_shapes.items():
         if key.startswith(SKIPPED_PREFIXES):
             continue
@@ -145,11 +146,12 @@ def check_official_shapes(model: UHMR,
         if target is None or target not in ours:
             unexpected.append(key)
             continue
+        present.add(target)
         if tuple(shape) != ours[target]:
             misshaped.append(f"{key} {tuple(shape)} (model {ours[target]})")
             continue
         mapping[key] = target
-    missing = sorted(ours_to_official(k) or k for k in set(ours) - set(mapping.values()))
+    missing = sorted(ours_to_official(k) or k for k in set(ours) - present)
     if missing or unexpected or misshaped:
         raise CheckpointError("the official state dict does not fit the model: "
                               + _report(missing, sorted(unexpected), misshaped))
