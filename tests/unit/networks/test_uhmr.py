@@ -29,8 +29,9 @@ def _assert_row_equals_alone(out: UHMROutput, alone: UHMROutput, row: int,
     for name in ("global_orient", "cam"):
         torch.testing.assert_close(getattr(out, name)[row, real], getattr(alone, name)[0],
                                    atol=1e-5, rtol=0)
-    # cam_t z = 2f/(256 s) is large; 1e-5 relative is the float32 resolution there
-    torch.testing.assert_close(out.cam_t[row, real], alone.cam_t[0], atol=1e-5, rtol=1e-5)
+    # cam_t = (tx, ty, 2f/(256 s)) is a fixed function of cam; its z amplifies a 1e-7 change
+    # of s by z/s, which is unbounded for an untrained net's s near 0, so compare through cam
+    torch.testing.assert_close(out.cam_t[row, real], weak_cam_to_translation(out.cam[row, real]))
 
 
 @pytest.mark.parametrize("kind", ["resnet", "vit"])
