@@ -27,6 +27,7 @@ from model.networks.errors import NetworkConfigError
 
 _EPS = 1e-6  # the official normalisation guard
 _SCALE = 2.0 * math.pi
+_CACHE_SIZE = 64  # eval-mode embeddings kept (one per view count and map size)
 
 
 def _axis_embedding(index: torch.Tensor, length: int, num_feats: int,
@@ -91,6 +92,8 @@ class MultiViewPositionEmbedding(nn.Module):
         self.channels = channels
         self.temperature = config.temperature
         hidden = config.hidden_mult * channels
+        self._cache: dict[tuple[object, ...], torch.Tensor] = {}
+        self._cache_owner: tuple[torch.Tensor, ...] = ()
         self.adapter = nn.Sequential(
             nn.Conv2d(channels * 3 // 2, hidden, kernel_size=1),
             nn.ReLU(inplace=True),
@@ -103,10 +106,31 @@ class MultiViewPositionEmbedding(nn.Module):
         return conv.weight
 
     def for_view_count(self, n_views: int, height: int, width: int) -> torch.Tensor:
-        """(N, C, h, w): the embedding of views 1..N of a sample with N views."""
+        """(N, C, h, w): the embedding of views 1..N of a sample with N views.
+
+        It depends on the weights and (N, h, w) only, so without gradients in eval mode it is
+        computed once and reused until a weight changes (an optimiser step or a load bumps the
+        tensors' version counters or replaces them).
+        """
+        key = None
+        if not self.training and not torch.is_grad_enabled():
+            params = tuple(self.adapter.parameters())
+            if len(params) != len(self._cache_owner) or any(
+                    a is not b for a, b in zip(params, self._cache_owner, strict=True)):
+                self._cache.clear()  # parameters were replaced (e.g. load with assign=True)
+                self._cache_owner = params
+            key = (n_views, height, width,
+                   tuple((p.device, p.dtype, p.data_ptr(), p._version) for p in params))
+            cached = self._cache.get(key)
+            if cached is not None:
+                return cached
         weight = self._weight()
         table = sine_table(n_views, height, width, self.channels, self.temperature, weight.device)
         result: torch.Tensor = self.adapter(table.to(weight.dtype))
+        if key is not None:
+            if len(self._cache) >= _CACHE_SIZE:
+                self._cache.clear()
+            self._cache[key] = result
         return result
 
     def forward(self, view_mask: torch.Tensor, height: int, width: int) -> torch.Tensor:

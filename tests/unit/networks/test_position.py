@@ -51,3 +51,29 @@ def test_each_sample_numbers_its_own_real_views() -> None:
     torch.testing.assert_close(out[1], four)
     torch.testing.assert_close(out[2, 3], one[0])
     assert bool((out[~mask] == 0).all())
+
+
+def test_eval_cache_is_reused_and_follows_weight_changes() -> None:
+    pe = MultiViewPositionEmbedding(8, PositionConfig(hidden_mult=2)).eval()
+    with torch.no_grad():
+        first = pe.for_view_count(3, 2, 2)
+        assert pe.for_view_count(3, 2, 2) is first  # reused
+        pe.adapter[2].bias.add_(1.0)  # an in-place update (optimiser step, load) invalidates
+        second = pe.for_view_count(3, 2, 2)
+    torch.testing.assert_close(second, first + 1.0)
+    pe.train()
+    out = pe.for_view_count(3, 2, 2)
+    assert out.requires_grad and out is not second  # training never reads the cache
+
+
+def test_eval_cache_follows_replaced_parameters() -> None:
+    pe = MultiViewPositionEmbedding(8, PositionConfig(hidden_mult=2)).eval()
+    state = {k: v + 1.0 for k, v in pe.state_dict().items()}
+    with torch.no_grad():
+        before = pe.for_view_count(2, 2, 2)
+        pe.load_state_dict(state, assign=True)
+        after = pe.for_view_count(2, 2, 2)
+        fresh = MultiViewPositionEmbedding(8, PositionConfig(hidden_mult=2))
+        fresh.load_state_dict(state)
+        torch.testing.assert_close(after, fresh.eval().for_view_count(2, 2, 2))
+    assert not torch.allclose(before, after)
