@@ -74,9 +74,11 @@ services:
     build:
       context: .
       dockerfile: docker/Dockerfile
+      # PyTorch's CUDA wheels bundle the CUDA runtime; UHMR_TORCH_CUDA picks the CUDA tag
+      # PyTorch publishes for torch 2.13.0 that the host's driver supports.
       args:
-        TORCH_INDEX_URL: ${UHMR_TORCH_CUDA_INDEX_URL:-https://download.pytorch.org/whl/cu128}
-        TORCH_VERSION: ${UHMR_TORCH_CUDA_VERSION:-2.13.0+cu128}
+        TORCH_INDEX_URL: https://download.pytorch.org/whl/${UHMR_TORCH_CUDA:-cu128}
+        TORCH_VERSION: 2.13.0+${UHMR_TORCH_CUDA:-cu128}
     environment:
       <<: *uhmr-environment
       UHMR_DEVICE: cuda

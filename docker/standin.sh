@@ -81,3 +81,27 @@ EOF
     podman build --pull=never -q -t "$STANDIN_PYTHON" "$ctx" >/dev/null || die "stand-in build failed"
     rm -rf "$ctx"
 }
+
+# Stand-in for the `nginx:1.27-alpine` image of the compose profile "scale": Debian's nginx
+# (1.22) plus wget for the lb health probe, tagged with the official name so the compose file
+# resolves it locally. Only for trying the scale profile on a machine without a registry.
+STANDIN_NGINX="docker.io/library/nginx:1.27-alpine"
+standin_nginx() {
+    if podman image exists "$STANDIN_NGINX"; then
+        return 0
+    fi
+    standin_build
+    local ctx="$VERIFY_ROOT/nginx-ctx"
+    rm -rf "$ctx"; mkdir -p "$ctx"
+    cat >"$ctx/Dockerfile" <<EOF2
+FROM $STANDIN_DEBIAN
+RUN apt-get update && apt-get install -y --no-install-recommends nginx-light wget \\
+ && rm -rf /var/lib/apt/lists/* && ln -sf /dev/stdout /var/log/nginx/access.log \\
+ && ln -sf /dev/stderr /var/log/nginx/error.log
+STOPSIGNAL SIGQUIT
+CMD ["nginx", "-g", "daemon off;"]
+EOF2
+    log "building nginx stand-in $STANDIN_NGINX"
+    podman build --pull=never -q -t "$STANDIN_NGINX" "$ctx" >/dev/null || die "nginx stand-in build failed"
+    rm -rf "$ctx"
+}

@@ -14,6 +14,9 @@
 #   VERIFY_CPUS      CPU quota given to the container, default 1 (checks the thread sizing)
 #   VERIFY_TIMEOUT   seconds to wait for /ready, default 300
 #   TORCH_WHEEL_DIR  folder holding torch-2.13.0+cpu-cp311-*.whl (default: pip's find-links)
+#   VERIFY_VIEWS_DIR folder of view_*.png to send, default docker/fixtures
+#   VERIFY_MODELS_DIR host folder mounted read-only at /models (user SMPL files, checkpoints)
+#   VERIFY_ENV       extra settings for the container, e.g. "UHMR_SMPL_FILE=/models/b.npz"
 #   KEEP_IMAGE=1     keep the built image (default: removed with the container)
 #   PURGE=1          afterwards, delete all of $VERIFY_ROOT (stand-in base and build cache too)
 #   HADOLINT         hadolint binary (default: hadolint on PATH or /tmp/hl/bin/hadolint)
@@ -116,8 +119,9 @@ check_container() {
 }
 
 reconstruct() {
-    local views=("$HERE"/fixtures/view_*.png)
-    [ -e "${views[0]}" ] || die "no docker/fixtures/view_*.png (python docker/make_views.py)"
+    local dir="${VERIFY_VIEWS_DIR:-$HERE/fixtures}"
+    local views=("$dir"/view_*.png)
+    [ -e "${views[0]}" ] || die "no $dir/view_*.png (.venv/bin/python docker/make_views.py)"
     local form=() v
     for v in "${views[@]}"; do form+=(-F "images=@$v;type=image/png"); done
     local code seconds
@@ -139,7 +143,12 @@ main() {
     build
     log "starting $CONTAINER (--cpus $CPUS, port 127.0.0.1:$PORT)"
     local t0=$SECONDS
-    podman run -d --name "$CONTAINER" --cpus "$CPUS" -p "127.0.0.1:$PORT:8000" "$IMAGE" >/dev/null
+    local run_args=(--cpus "$CPUS" -p "127.0.0.1:$PORT:8000") setting
+    if [ -n "${VERIFY_MODELS_DIR:-}" ]; then
+        run_args+=(-v "$(cd "$VERIFY_MODELS_DIR" && pwd):/models:ro")
+    fi
+    for setting in ${VERIFY_ENV:-}; do run_args+=(-e "$setting"); done
+    podman run -d --name "$CONTAINER" "${run_args[@]}" "$IMAGE" >/dev/null
     wait_ready
     log "time to /ready from podman run: $((SECONDS - t0)) s"
     check_container
