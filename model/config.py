@@ -123,7 +123,7 @@ class UHMRConfig:
 
     backbone: BackboneConfig = BackboneConfig()  # per-view image encoder
     image_size: int = 256  # side of the square input crop, pixels (a ViT reads its central 3/4)
-    head: str = "uhmr"  # one of HEAD_KINDS: (a) concat_mlp, (b) camera_tokens, (c), (d) uhmr
+    head: str = "uhmr"  # HEAD_KINDS: (a) concat_mlp (b) camera_tokens (c) attention_mlp (d) uhmr
     decoder: DecoderConfig = DecoderConfig()  # heads (b) and (d)
     position: PositionConfig = PositionConfig()  # heads (b) and (d)
     camera: CameraHeadConfig = CameraHeadConfig()  # CPE of heads (c) and (d)
@@ -152,7 +152,7 @@ def demo_config() -> UHMRConfig:
         image_size=128,
         decoder=DecoderConfig(dim=256, depth=3, heads=4, dim_head=64, mlp_dim=512),
         position=PositionConfig(hidden_mult=2),
-        camera=CameraHeadConfig(hidden_dim=256, dropout=0.1),
+        camera=CameraHeadConfig(hidden_dim=256, dropout=0.1),  # 0.5 starves a small net
     )
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.config import UHMRConfig
+from model.config import HEAD_KINDS, UHMRConfig
 from model.geometry.camera import weak_cam_to_translation
 from model.networks.backbones import build_backbone, vit_crop_columns
 from model.networks.errors import InputShapeError, NetworkConfigError, ViewCountError
@@ -56,8 +56,7 @@ def build_head(config: UHMRConfig, channels: int,
         return CameraTokenHead(channels, config.num_views, config.decoder, config.position, mean)
     if config.head == "attention_mlp":
         return AttentionMLPHead(channels, config.mlp, config.camera, mean)
-    raise NetworkConfigError(
-        f"unknown head {config.head!r}; use uhmr, concat_mlp, camera_tokens or attention_mlp")
+    raise NetworkConfigError(f"unknown head {config.head!r}; use one of {HEAD_KINDS}")
 
 
 class UHMR(nn.Module):
