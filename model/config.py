@@ -175,7 +175,7 @@ class LossConfig:
 class TrainConfig:
     """Optimiser, schedule, view sampling, data and bookkeeping of `uhmr train`."""
 
-    train_data: str = "data/synth/train"  # directory written by `uhmr synth`
+    train_data: str = "data/synth/train"  # `uhmr synth` directory; several: comma-separated
     val_data: str = ""  # directory for validation; "" = no validation
     mocap_prior: str = ""  # cmu_mocap.npz for the discriminator; "" = synthetic pose prior
     body_model: str = ""  # SMPL .pkl/.npz the losses pose; "" = the embedded default body

@@ -26,7 +26,7 @@ from model.config import EvalConfig, from_dict, to_dict
 from model.data.collate import collate_multiview
 from model.evaluation.metrics import MetricAccumulator
 from model.losses import pose_views
-from model.training.sampling import MultiViewDataset, ViewPlan, select_views, view_counts_of
+from model.training.sampling import MultiViewDataset, ViewPlan, load_views, view_counts_of
 
 logger = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ def evaluate_views(
             for start in range(0, len(plans), bs):
                 chunk = plans[start:start + bs]
                 batch = collate_multiview(
-                    [select_views(dataset[p.index], p.views) for p in chunk]).to(device)
+                    [load_views(dataset, p.index, p.views) for p in chunk]).to(device)
                 out = model(batch.images, batch.view_mask)
                 joints = pose_views(body, out.body_pose, out.betas, out.global_orient,
                                     out.cam_t, batch.view_mask)
@@ -108,8 +108,8 @@ def evaluate_views(
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True,
                         help="a checkpoint in our format (or --official for release files)")
-    parser.add_argument("--official", choices=("resnet50", "vit_huge"), default=None,
-                        help="read --checkpoint as an official U-HMR release of this network")
+    parser.add_argument("--official", action="store_true",
+                        help="read --checkpoint as an official U-HMR release file")
     parser.add_argument("--data", action="append", required=True, metavar="[NAME=]DIR",
                         help="a dataset directory (repeatable), optionally named")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
@@ -161,7 +161,8 @@ def _run(args: argparse.Namespace) -> int:
         name, sep, path = spec.partition("=")
         name, path = (name, path) if sep else (Path(spec).name, spec)
         paths[name] = path
-        results[name] = evaluate_views(model, body, open_dataset(path), config.views, config,
+        dataset = open_dataset(path, model.config.image_size)
+        results[name] = evaluate_views(model, body, dataset, config.views, config,
                                        device, progress=not args.no_progress, desc=name)
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {

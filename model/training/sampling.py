@@ -118,6 +118,16 @@ def select_views(sample: MultiViewSample, views: Sequence[int]) -> MultiViewSamp
     return MultiViewSample(**values)
 
 
+def load_views(dataset: MultiViewDataset, index: int, views: Sequence[int]) -> MultiViewSample:
+    """Sample `index` with only `views`, decoding only those when the dataset can
+    (``load_views``, as `SyntheticMultiView` has), else loading all and selecting."""
+    loader = getattr(dataset, "load_views", None)
+    if loader is not None:
+        sample: MultiViewSample = loader(index, list(views))
+        return sample
+    return select_views(dataset[index], views)
+
+
 class PlannedViews(Dataset[MultiViewSample]):
     """Wraps a dataset so that ``dataset[ViewPlan]`` loads a sample with the planned views."""
 
@@ -128,7 +138,7 @@ class PlannedViews(Dataset[MultiViewSample]):
         return len(self.dataset)
 
     def __getitem__(self, plan: ViewPlan) -> MultiViewSample:
-        return select_views(self.dataset[plan.index], plan.views)
+        return load_views(self.dataset, plan.index, plan.views)
 
 
 def view_counts_of(dataset: MultiViewDataset) -> list[int]:

@@ -3,8 +3,9 @@
 import json
 import logging
 import os
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -13,11 +14,14 @@ from torch import nn
 from tqdm import tqdm
 
 from model.config import EvalConfig, TrainConfig, UHMRConfig
-from model.data.collate import MultiViewBatch
+from model.data.collate import MultiViewBatch, MultiViewSample
 from model.training.distributed import DistInfo, mean_over_ranks
 from model.training.experiment import ExperimentConfig, experiment_to_dict
 from model.training.prior import MocapPrior, PosePrior, synthetic_prior
-from model.training.sampling import MultiViewDataset
+from model.training.sampling import MultiViewDataset, load_views
+
+if TYPE_CHECKING:
+    from model.networks.uhmr import UHMR
 
 logger = logging.getLogger(__name__)
 
@@ -51,45 +55,80 @@ def build_prior(mocap_path: str, body: nn.Module, seed: int) -> PosePrior:
     return synthetic_prior(rest.detach().cpu().double().numpy(), seed=seed)
 
 
-def open_dataset(path: str) -> MultiViewDataset:
-    """A `uhmr synth` directory as a dataset."""
-    from model.data.synthetic import SyntheticMultiView
+class ConcatMultiView:
+    """Several datasets end to end (``train_data: dir_a,dir_b``), keeping ``load_views``."""
 
-    if not Path(path).exists():
-        raise FileNotFoundError(f"dataset {path} does not exist (make one with `uhmr synth`)")
-    dataset: MultiViewDataset = SyntheticMultiView(path)
-    return dataset
+    def __init__(self, parts: list[MultiViewDataset]) -> None:
+        self.parts = parts
+        self._starts = np.cumsum([0] + [len(p) for p in parts])
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def _locate(self, index: int) -> tuple[MultiViewDataset, int]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"sample {index} out of range 0..{len(self) - 1}")
+        part = int(np.searchsorted(self._starts, index, side="right") - 1)
+        return self.parts[part], index - int(self._starts[part])
+
+    def num_views(self, index: int) -> int:
+        part, i = self._locate(index)
+        return part.num_views(i)
+
+    def __getitem__(self, index: int) -> MultiViewSample:
+        part, i = self._locate(index)
+        return part[i]
+
+    def load_views(self, index: int, views: list[int]) -> MultiViewSample:
+        part, i = self._locate(index)
+        return load_views(part, i, views)
 
 
-def load_model(path: str | Path, official: str | None = None) -> tuple[nn.Module, dict[str, Any]]:
-    """A network and its metadata from our checkpoint format, or from an official release."""
-    if official is not None:
-        from model.config import official_resnet50_config, official_vit_huge_config
+def open_dataset(path: str, image_size: int | None = None) -> MultiViewDataset:
+    """`uhmr synth` directories (comma-separated) as one dataset, crops at `image_size` px."""
+    from model.data.shards import SyntheticMultiView
+
+    parts: list[MultiViewDataset] = []
+    for item in (p.strip() for p in path.split(",") if p.strip()):
+        if not (Path(item) / "manifest.json").is_file():
+            raise FileNotFoundError(f"{item} is not a synthetic dataset (no manifest.json; "
+                                    f"make one with `uhmr synth --out {item}`)")
+        parts.append(SyntheticMultiView(item, image_size=image_size))
+    if not parts:
+        raise FileNotFoundError("no dataset directory given")
+    return parts[0] if len(parts) == 1 else ConcatMultiView(parts)
+
+
+def load_model(path: str | Path, official: bool = False) -> tuple["UHMR", dict[str, Any]]:
+    """A network and its metadata from our checkpoint format, or from an official release
+    (``checkpoint.pth.tar`` etc.; ResNet-50 or ViT-H picked from its keys)."""
+    if official:
         from model.networks.official import load_official_checkpoint
 
-        config = {"resnet50": official_resnet50_config,
-                  "vit_huge": official_vit_huge_config}[official]()
-        return load_official_checkpoint(path, config), {"official": official}
+        return load_official_checkpoint(path), {"official": str(path)}
     from model.networks.checkpoint import load_checkpoint
 
     model, metadata = load_checkpoint(path)
-    return model, dict(metadata)
+    return model, asdict(metadata)
 
 
 def save_model_checkpoint(path: Path, model: nn.Module, config: ExperimentConfig, step: int,
                           metrics: dict[str, float]) -> None:
-    """Write `model` in our checkpoint format, atomically, with the run's metadata."""
-    from model.networks.checkpoint import save_checkpoint
+    """Write `model` in our checkpoint format, atomically, with the run's metadata.
 
-    metadata = {
-        "step": step,
-        "metrics": metrics,
-        "body_model": config.train.body_model or "default",
-        "training_data": config.train.train_data,
-        "experiment": experiment_to_dict(config),
-    }
+    The notes hold ``{"step": ..., "experiment": ...}`` as JSON, so a checkpoint records the
+    whole experiment that produced it.
+    """
+    from model.networks.checkpoint import CheckpointMetadata, save_checkpoint
+
+    metadata = CheckpointMetadata(
+        body_model=config.train.body_model or "embedded default body",
+        training_data=f"{config.train.train_data} ({step} steps of {config.train.batch_size})",
+        metrics={k: float(v) for k, v in metrics.items()},
+        notes=json.dumps({"step": step, "experiment": experiment_to_dict(config)}),
+    )
     tmp = path.with_name(path.name + ".tmp")
-    save_checkpoint(tmp, model, metadata)
+    save_checkpoint(tmp, model, metadata)  # type: ignore[arg-type]
     os.replace(tmp, path)
 
 

@@ -332,10 +332,11 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     info = init_distributed(args.device)
     try:
-        train_set = support.open_dataset(config.train.train_data)
+        size = config.model.image_size
+        train_set = support.open_dataset(config.train.train_data, size)
         val_set: MultiViewDataset | None = None
         if config.train.val_data:
-            val_set = support.open_dataset(config.train.val_data)
+            val_set = support.open_dataset(config.train.val_data, size)
         trainer = Trainer(config, args.out, train_set, val_set,
                           dist=info, resume=args.resume, progress=not args.no_progress)
         trainer.fit()

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from model.config import LossConfig
@@ -13,6 +14,15 @@ from model.losses import compute_losses
 from model.training.prior import MocapPrior
 from model.training.trainer import Trainer
 from tests.unit.training.fakes import FakeBody, RandomMultiView, tiny_experiment
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> object:
+    """Two intra-op threads spin on a loaded 2-core machine; one is faster and deterministic."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def _prior() -> MocapPrior:
@@ -45,15 +55,15 @@ def test_one_step_lowers_the_loss_on_a_fixed_batch(tmp_path: Path) -> None:
 
 
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tmp_path: Path) -> None:
-    straight = _trainer(tmp_path / "a", max_steps=100)
-    straight.fit(stop_step=6)
+    straight = _trainer(tmp_path / "a", max_steps=100, log_every=1)
+    straight.fit(stop_step=4)
 
-    first = _trainer(tmp_path / "b", max_steps=100)
-    first.fit(stop_step=3)  # writes state.pt at step 3 and stops
+    first = _trainer(tmp_path / "b", max_steps=100, log_every=1)
+    first.fit(stop_step=2)  # writes state.pt at step 2 and stops
     torch.manual_seed(1234)  # a fresh process would not share the RNG either
-    resumed = _trainer(tmp_path / "b", resume=True, max_steps=100)
-    assert resumed.step == 3
-    resumed.fit(stop_step=6)
+    resumed = _trainer(tmp_path / "b", resume=True, max_steps=100, log_every=1)
+    assert resumed.step == 2
+    resumed.fit(stop_step=4)
 
     a, b = straight.model.state_dict(), resumed.model.state_dict()
     for key in a:
@@ -63,17 +73,13 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(tmp_path: Path) -
         torch.testing.assert_close(value, resumed.critic.state_dict()[key], rtol=0, atol=0)
     log_a = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
     log_b = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
-    loss_a = {r["step"]: r["loss"] for r in log_a}
-    loss_b = {r["step"]: r["loss"] for r in log_b}  # also logs at the interruption, step 3
-    assert loss_a[2] == loss_b[2] and loss_a[6] == loss_b[6]
+    assert [r["loss"] for r in log_a] == [r["loss"] for r in log_b]
     assert {"keypoints_3d", "disc_fake", "lr", "images_per_s"} <= set(log_a[-1])
 
 
 def test_a_run_directory_is_not_overwritten(tmp_path: Path) -> None:
-    _trainer(tmp_path, max_steps=100).fit(stop_step=3)
-    import pytest
-
     from model.training.trainer import TrainingError
 
+    _trainer(tmp_path, max_steps=100).fit(stop_step=1)
     with pytest.raises(TrainingError):
         _trainer(tmp_path, max_steps=100)
