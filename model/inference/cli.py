@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from model.geometry.camera import project_to_crop
 from model.inference.predictor import Predictor, Reconstruction, ViewReconstruction
 
 logger = logging.getLogger(__name__)
@@ -70,27 +69,40 @@ def parse_boxes(text: str | None, count: int) -> list[list[float] | None] | None
     return boxes
 
 
+def _mesh_in_camera(rec: Reconstruction, view: ViewReconstruction) -> np.ndarray:
+    """(M, 3) vertices in the view's crop camera frame, metres."""
+    verts = rec.vertices.astype(np.float64)
+    rot = view.global_orient
+    out: np.ndarray = (verts - rec.root_joint) @ rot.T + rec.root_joint
+    out = out + view.crop_camera.translation
+    return out
+
+
 def draw_overlay(image: np.ndarray, rec: Reconstruction, view: ViewReconstruction) -> np.ndarray:
-    """The view with its box, the projected mesh vertices and the 2D H36M skeleton drawn on."""
+    """The view with the mesh, the box and the 2D H36M skeleton drawn on.
+
+    The mesh is rendered through the crop camera's exact full-image intrinsics with
+    `model.data.render.overlay`; without a GL context its projected vertices are dotted in.
+    """
     import cv2
 
-    out = np.ascontiguousarray(image.copy())
+    verts = _mesh_in_camera(rec, view)
+    k = view.crop_intrinsics_full_image
+    try:
+        from model.data.render import overlay
+
+        out = overlay(image, verts.astype(np.float32), rec.faces, k)
+    except Exception as e:  # no EGL / GL here: fall back to dots
+        logger.debug("mesh overlay unavailable (%s); drawing vertices", e)
+        out = np.ascontiguousarray(image.copy())
+        uv = torch.from_numpy(verts[:, :2] / verts[:, 2:3] * k[0, 0] + k[:2, 2]).numpy()
+        h, w = out.shape[:2]
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        ij = uv[inside].astype(np.int64)
+        out[ij[:, 1], ij[:, 0]] = 0.4 * out[ij[:, 1], ij[:, 0]] + 0.6 * np.array([90, 160, 255])
+    out = np.ascontiguousarray(out)
     x1, y1, x2, y2 = (round(v) for v in view.box)
     cv2.rectangle(out, (x1, y1), (x2, y2), (255, 200, 0), 2)
-    # Vertices through the crop camera, mapped to full-image pixels as the keypoints are.
-    verts = torch.from_numpy(rec.vertices).double()
-    root = torch.from_numpy(rec.root_joint)
-    rot = torch.from_numpy(view.global_orient)
-    posed = (verts - root) @ rot.T + root
-    norm = project_to_crop(posed, torch.from_numpy(view.crop_camera.translation)).numpy()
-    cx = (view.crop_box[0] + view.crop_box[2]) / 2
-    cy = (view.crop_box[1] + view.crop_box[3]) / 2
-    side = view.crop_box[2] - view.crop_box[0]
-    pts = np.stack([cx + side * norm[:, 0], cy + side * norm[:, 1]], axis=-1)
-    h, w = out.shape[:2]
-    inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
-    ij = pts[inside].astype(np.int64)
-    out[ij[:, 1], ij[:, 0]] = (0.4 * out[ij[:, 1], ij[:, 0]] + 0.6 * np.array([90, 160, 255]))
     kp = view.keypoints_2d
     for a, b in H36M_BONES:
         pa, pb = tuple(int(v) for v in kp[a]), tuple(int(v) for v in kp[b])

@@ -37,7 +37,7 @@ def server(tiny_body: Path) -> Iterator[str]:
         api_keys=(API_KEY,),
         max_file_bytes=300_000,
         max_request_bytes=3_000_000,
-        max_image_pixels=200_000,
+        max_image_pixels=400_000,
         max_boxes_bytes=2_000,
         max_batch_delay_ms=30.0,
         max_batch_views=64,

@@ -88,9 +88,9 @@ def test_box_frame_is_the_exif_rotated_image(client: httpx.Client) -> None:
 
 
 def test_size_limits(client: httpx.Client) -> None:
-    big = Image.new("RGB", (600, 400), (90, 120, 30))
+    big = Image.new("RGB", (700, 600), (90, 120, 30))
     buf = io.BytesIO()
-    big.save(buf, format="PNG")  # 240,000 pixels > the test cap of 200,000
+    big.save(buf, format="PNG")  # 420,000 pixels > the test cap of 400,000
     r = client.post("/reconstruct", files=[("images", ("b.png", buf.getvalue(), "image/png"))])
     _error(r, 413, "image_too_large", "images[0]")
     noise = io.BytesIO()

@@ -2,6 +2,7 @@
 
 import asyncio
 import base64
+import json
 import re
 
 import httpx
@@ -12,9 +13,11 @@ from model.export.glb import read_glb
 from service.schemas import ReconstructResponse
 from tests.integration.glb_validation import validate_glb
 from tests.integration.service.conftest import API_KEY
+from tests.conftest import FIXTURES
 from tests.integration.service.support import person_image
 
 W, H = 160, 200
+RENDERS = FIXTURES / "service"  # views rendered by the project's synthetic renderer
 
 
 def _files(n: int, seed: int = 0) -> list[tuple[str, tuple[str, bytes, str]]]:
@@ -27,8 +30,6 @@ def _files(n: int, seed: int = 0) -> list[tuple[str, tuple[str, bytes, str]]]:
 @pytest.mark.parametrize("views", [1, 3, 8, 16])
 def test_views_with_and_without_boxes(client: httpx.Client, views: int) -> None:
     boxes = [[10 + i, 12, 150, 190] if i % 2 == 0 else None for i in range(views)]
-    import json
-
     r = client.post("/reconstruct", files=_files(views), data={"boxes": json.dumps(boxes)})
     assert r.status_code == 200, r.text
     body = ReconstructResponse.model_validate(r.json())
@@ -52,12 +53,20 @@ def test_views_with_and_without_boxes(client: httpx.Client, views: int) -> None:
     assert glb.extras["betas"] == pytest.approx(body.betas)
 
 
-def test_without_boxes_and_without_mesh(client: httpx.Client) -> None:
-    r = client.post("/reconstruct", files=_files(2), params={"mesh": "none"})
+def test_without_boxes_the_detector_finds_the_rendered_person(client: httpx.Client) -> None:
+    views = json.loads((RENDERS / "synthetic_views.json").read_text())["views"]
+    files = [("images", (v["file"], (RENDERS / v["file"]).read_bytes(), "image/jpeg"))
+             for v in views]
+    r = client.post("/reconstruct", files=files, params={"mesh": "none"})
     assert r.status_code == 200, r.text
     data = r.json()
-    assert "mesh_glb_base64" not in data
-    assert {v["box_source"] for v in data["views"]} <= {"detected", "full_image"}
+    assert "mesh_glb_base64" not in data  # mesh=none omits it
+    for got, truth in zip(data["views"], views, strict=True):
+        assert got["box_source"] == "detected" and got["image_size"] == [640, 480]
+        x1, y1, x2, y2 = got["box"]
+        cx, cy = (truth["person_box"][0] + truth["person_box"][2]) / 2, (
+            truth["person_box"][1] + truth["person_box"][3]) / 2
+        assert x1 < cx < x2 and y1 < cy < y2
 
 
 def test_accept_glb_returns_the_file_itself(client: httpx.Client, tiny_body: object) -> None:

@@ -1,0 +1,266 @@
+"""Closed-loop load on the service: dynamic batching off vs on, in one run.
+
+For each mode the script starts the service (uvicorn, its own process) with the same model,
+then for each client count runs closed-loop clients (httpx; each sends its next request as
+soon as the last one answers) for a fixed time after a warm-up. Each request carries a seeded
+number of views (1..8) of one synthetic person, rendered by `model.data.synthetic` (full
+images, JPEG) with the person box given, so the server does not run the HOG detector.
+
+    batching off: UHMR_MAX_BATCH_VIEWS=1, UHMR_MAX_BATCH_DELAY_MS=0 (one request per forward)
+    batching on:  UHMR_MAX_BATCH_VIEWS=32, UHMR_MAX_BATCH_DELAY_MS=10 (the defaults)
+
+Reported per (mode, clients): requests/s, views/s, p50/p95/p99 latency of successful
+requests, the 429 rate, and the mean formed batch (views and requests per forward pass, from
+the server's /metrics). A client that gets 429 sleeps for Retry-After, as a client should.
+
+    nice .venv/bin/python bench/serve_load.py --out bench/results/serving.md
+"""
+
+import argparse
+import asyncio
+import os
+import platform
+import re
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+MODES = {
+    "off": {"UHMR_MAX_BATCH_VIEWS": "1", "UHMR_MAX_BATCH_DELAY_MS": "0"},
+    "on": {"UHMR_MAX_BATCH_VIEWS": "32", "UHMR_MAX_BATCH_DELAY_MS": "10"},
+}
+
+
+@dataclass
+class View:
+    jpeg: bytes
+    box: list[float]
+
+
+def render_pool(samples: int, seed: int, size: tuple[int, int]) -> tuple[list[list[View]], str]:
+    """`samples` synthetic people with 8 full-image views each; falls back to drawn figures."""
+    try:
+        from model.body.smpl import load_default_body
+        from model.config import RigConfig, SynthConfig
+        from model.data.render import Renderer
+        from model.data.synthetic import SynthAssets, generate_sample
+
+        config = SynthConfig(full_images=True, seed=seed, jpeg_quality=90,
+                             rig=RigConfig(num_views=(8, 8), image_size=size))
+        assets = SynthAssets.from_body(load_default_body())
+        renderer = Renderer()
+        pool = []
+        for i in range(samples):
+            rec = generate_sample(i, config, assets, renderer)
+            boxes = rec.arrays["person_box"].tolist()
+            pool.append([View(j, b) for j, b in zip(rec.full_images, boxes, strict=True)])
+        return pool, f"synthetic renders ({size[0]}x{size[1]} JPEG, model.data.synthetic)"
+    except Exception as e:  # the renderer needs EGL and the default body
+        print(f"synthetic renderer unavailable ({type(e).__name__}: {e}); drawing figures")
+        sys.path.insert(0, str(ROOT))
+        from tests.integration.service.support import person_image
+
+        pool = [[View(person_image(size[0], size[1], seed=100 * i + v),
+                      [size[0] * 0.3, size[1] * 0.1, size[0] * 0.7, size[1] * 0.95])
+                 for v in range(8)] for i in range(samples)]
+        return pool, f"drawn stick figures ({size[0]}x{size[1]} JPEG; renderer unavailable)"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_server(mode: str, port: int, extra_env: dict[str, str]) -> subprocess.Popen[bytes]:
+    env = os.environ | {"UHMR_DETECTOR": "false"} | extra_env | MODES[mode]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
+         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+        cwd=ROOT, env=env)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/ready", timeout=2).status_code == 200:
+                return proc
+        except httpx.TransportError:
+            pass
+        if proc.poll() is not None:
+            raise RuntimeError("the server exited during start-up")
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("the server did not become ready")
+
+
+def scrape(url: str) -> dict[str, float]:
+    text = httpx.get(url + "/metrics", timeout=10).text
+    out = {}
+    for name in ("uhmr_batch_views_sum", "uhmr_batch_views_count", "uhmr_batch_requests_sum"):
+        m = re.search(rf"^{name} (\S+)$", text, re.M)
+        out[name] = float(m.group(1)) if m else 0.0
+    return out
+
+
+@dataclass
+class LevelResult:
+    mode: str
+    clients: int
+    seconds: float
+    ok: int
+    views: int
+    rejected: int
+    errors: int
+    latencies: list[float]
+    batch_views: float
+    batch_requests: float
+
+    def row(self) -> str:
+        lat = np.asarray(self.latencies) * 1000 if self.latencies else np.zeros(1)
+        attempts = self.ok + self.rejected + self.errors
+        p50, p95, p99 = np.percentile(lat, [50, 95, 99])
+        return (f"| {self.mode} | {self.clients} | {self.ok / self.seconds:.2f} | "
+                f"{self.views / self.seconds:.1f} | {p50:.0f} | {p95:.0f} | {p99:.0f} | "
+                f"{100 * self.rejected / max(attempts, 1):.1f} | {self.errors} | "
+                f"{self.batch_views:.1f} | {self.batch_requests:.2f} |")
+
+
+async def run_level(url: str, mode: str, clients: int, pool: list[list[View]], seed: int,
+                    warmup_s: float, duration_s: float) -> LevelResult:
+    counters = {"ok": 0, "views": 0, "rejected": 0, "errors": 0}
+    latencies: list[float] = []
+    phase = {"measuring": False, "stop": False}
+
+    async def client(index: int, http: httpx.AsyncClient) -> None:
+        rng = np.random.default_rng([seed, clients, index])
+        while not phase["stop"]:
+            n = int(rng.integers(1, 9))
+            person = pool[int(rng.integers(len(pool)))]
+            views = person[:n]
+            files = [("images", (f"{i}.jpg", v.jpeg, "image/jpeg")) for i, v in enumerate(views)]
+            boxes = "[" + ",".join(str(v.box) for v in views) + "]"
+            start = time.monotonic()
+            try:
+                r = await http.post("/reconstruct", files=files, data={"boxes": boxes},
+                                    params={"mesh": "none"})
+            except httpx.HTTPError:
+                if phase["measuring"]:
+                    counters["errors"] += 1
+                continue
+            elapsed = time.monotonic() - start
+            if not phase["measuring"]:
+                continue
+            if r.status_code == 200:
+                counters["ok"] += 1
+                counters["views"] += n
+                latencies.append(elapsed)
+            elif r.status_code == 429:
+                counters["rejected"] += 1
+                await asyncio.sleep(float(r.headers.get("retry-after", "1")))
+            else:
+                counters["errors"] += 1
+
+    limits = httpx.Limits(max_connections=clients + 4)
+    async with httpx.AsyncClient(base_url=url, timeout=300, limits=limits) as http:
+        tasks = [asyncio.create_task(client(i, http)) for i in range(clients)]
+        await asyncio.sleep(warmup_s)
+        before = scrape(url)
+        phase["measuring"] = True
+        t0 = time.monotonic()
+        await asyncio.sleep(duration_s)
+        phase["measuring"] = False
+        seconds = time.monotonic() - t0
+        after = scrape(url)
+        phase["stop"] = True
+        await asyncio.gather(*tasks)
+    batches = after["uhmr_batch_views_count"] - before["uhmr_batch_views_count"]
+    return LevelResult(
+        mode, clients, seconds, counters["ok"], counters["views"], counters["rejected"],
+        counters["errors"], latencies,
+        (after["uhmr_batch_views_sum"] - before["uhmr_batch_views_sum"]) / max(batches, 1),
+        (after["uhmr_batch_requests_sum"] - before["uhmr_batch_requests_sum"]) / max(batches, 1),
+    )
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
+            if line.startswith("Model name"):
+                cpu = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clients", default="1,4,16,64")
+    parser.add_argument("--modes", default="off,on")
+    parser.add_argument("--warmup", type=float, default=3.0, help="seconds per level, unmeasured")
+    parser.add_argument("--duration", type=float, default=20.0, help="measured seconds per level")
+    parser.add_argument("--samples", type=int, default=6, help="synthetic people in the pool")
+    parser.add_argument("--image-size", default="640x480")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--torch-threads", default="2")
+    parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
+    args = parser.parse_args()
+    w, h = (int(v) for v in args.image_size.split("x"))
+    pool, source = render_pool(args.samples, args.seed, (w, h))
+    extra = {"UHMR_TORCH_THREADS": args.torch_threads}
+    if "UHMR_CHECKPOINT" not in os.environ and not (ROOT / "model/assets/uhmr_demo.safetensors"
+                                                   ).is_file():
+        extra["UHMR_NETWORK_CONFIG"] = "demo"  # same network size as the demo checkpoint
+    results: list[LevelResult] = []
+    for mode in args.modes.split(","):
+        port = free_port()
+        proc = start_server(mode, port, extra)
+        try:
+            url = f"http://127.0.0.1:{port}"
+            info = httpx.get(url + "/info", timeout=10).json()
+            for clients in (int(c) for c in args.clients.split(",")):
+                res = asyncio.run(run_level(url, mode, clients, pool, args.seed, args.warmup,
+                                            args.duration))
+                print(res.row(), flush=True)
+                results.append(res)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=60)
+    header = ("| batching | clients | requests/s | views/s | p50 ms | p95 ms | p99 ms | "
+              "429 % | errors | views/batch | requests/batch |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|")
+    lines = [
+        f"Machine: {machine()}.",
+        f"Model: {info['model']['weights']} weights, {info['model']['parameters']:,} parameters, "
+        f"input {info['model']['input_size']} px; torch threads {args.torch_threads}.",
+        f"Images: {source}; 1..8 views per request (seeded), boxes given, mesh=none.",
+        f"Each level: {args.warmup:.0f} s warm-up, then {args.duration:.0f} s measured; "
+        "client and server share the machine.",
+        "", header, *[r.row() for r in results],
+    ]
+    by = {(r.mode, r.clients): r for r in results}
+    for c in (int(c) for c in args.clients.split(",")):
+        off, on = by.get(("off", c)), by.get(("on", c))
+        if off and on and off.views:
+            p99_off = np.percentile(off.latencies, 99) if off.latencies else float("nan")
+            p99_on = np.percentile(on.latencies, 99) if on.latencies else float("nan")
+            gain = (on.views / on.seconds) / (off.views / off.seconds)
+            lines.append(f"\n{c} clients: batching on gives {gain:.2f}x the "
+                         f"views/s of batching off; p99 {p99_on * 1000:.0f} ms vs "
+                         f"{p99_off * 1000:.0f} ms.")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

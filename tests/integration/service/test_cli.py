@@ -1,0 +1,58 @@
+"""`uhmr reconstruct` and `uhmr export` run as subprocesses on files from disk."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from model.export.glb import read_glb
+from tests.integration.service.support import TINY_NETWORK, person_image
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def _uhmr(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "model.cli", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_reconstruct_writes_json_glb_and_overlays(tmp_path: Path, tiny_body: Path) -> None:
+    paths = []
+    for i, fmt in enumerate(["JPEG", "PNG"]):
+        path = tmp_path / f"view{i}.{fmt.lower()}"
+        path.write_bytes(person_image(seed=i, fmt=fmt))
+        paths.append(str(path))
+    out = tmp_path / "out"
+    proc = _uhmr("reconstruct", *paths, "--boxes", "[[10, 12, 150, 190], null]",
+                 "--out", str(out), "--body", str(tiny_body), "--network-config", TINY_NETWORK,
+                 "--no-detector")
+    assert proc.returncode == 0, proc.stderr
+    assert "RANDOM WEIGHTS" in proc.stderr  # the loud warning reaches the log
+    params = json.loads((out / "reconstruction.json").read_text())
+    assert [v["box_source"] for v in params["views"]] == ["given", "full_image"]
+    assert params["model"]["random_weights"] is True
+    glb = read_glb((out / "mesh.glb").read_bytes())
+    assert len(glb.cameras) == 2
+    assert glb.vertices.shape == np.load(str(tiny_body))["v_template"].shape
+    for i in range(2):
+        assert (out / f"overlay_{i}.png").stat().st_size > 0
+
+    # `uhmr export --params` rebuilds the same scene from the JSON.
+    again = tmp_path / "again.glb"
+    proc = _uhmr("export", "--params", str(out / "reconstruction.json"), "--out", str(again),
+                 "--body", str(tiny_body))
+    assert proc.returncode == 0, proc.stderr
+    rebuilt = read_glb(again.read_bytes())
+    np.testing.assert_allclose(rebuilt.vertices, glb.vertices, atol=1e-5)
+    for a, b in zip(rebuilt.cameras, glb.cameras, strict=True):
+        np.testing.assert_allclose(a["matrix"], b["matrix"], atol=1e-5)
+
+
+def test_reconstruct_refuses_misaligned_boxes(tmp_path: Path, tiny_body: Path) -> None:
+    path = tmp_path / "v.jpg"
+    path.write_bytes(person_image())
+    proc = _uhmr("reconstruct", str(path), "--boxes", "[null, null]", "--out",
+                 str(tmp_path / "o"), "--body", str(tiny_body), "--network-config", TINY_NETWORK)
+    assert proc.returncode != 0 and "--boxes" in proc.stderr
