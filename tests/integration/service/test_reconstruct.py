@@ -11,9 +11,9 @@ import pytest
 
 from model.export.glb import read_glb
 from service.schemas import ReconstructResponse
+from tests.conftest import FIXTURES
 from tests.integration.glb_validation import validate_glb
 from tests.integration.service.conftest import API_KEY
-from tests.conftest import FIXTURES
 from tests.integration.service.support import person_image
 
 W, H = 160, 200
