@@ -213,23 +213,29 @@ def main() -> int:
     args = parser.parse_args()
     w, h = (int(v) for v in args.image_size.split("x"))
     pool, source = render_pool(args.samples, args.seed, (w, h))
+    load_before = os.getloadavg()
     extra = {"UHMR_TORCH_THREADS": args.torch_threads}
     if "UHMR_CHECKPOINT" not in os.environ and not (ROOT / "model/assets/uhmr_demo.safetensors"
                                                    ).is_file():
         extra["UHMR_NETWORK_CONFIG"] = "demo"  # same network size as the demo checkpoint
+    modes = args.modes.split(",")
+    servers = {}
     results: list[LevelResult] = []
-    for mode in args.modes.split(","):
-        port = free_port()
-        proc = start_server(mode, port, extra)
-        try:
-            url = f"http://127.0.0.1:{port}"
-            info = httpx.get(url + "/info", timeout=10).json()
-            for clients in (int(c) for c in args.clients.split(",")):
-                res = asyncio.run(run_level(url, mode, clients, pool, args.seed, args.warmup,
-                                            args.duration))
+    try:
+        for mode in modes:  # both servers stay up; an idle one costs no CPU
+            port = free_port()
+            servers[mode] = (start_server(mode, port, extra), f"http://127.0.0.1:{port}")
+        info = httpx.get(servers[modes[0]][1] + "/info", timeout=10).json()
+        # Levels outer, modes inner: off and on run back to back, so slow drifts in the
+        # machine's load (other jobs) hit both alike.
+        for clients in (int(c) for c in args.clients.split(",")):
+            for mode in modes:
+                res = asyncio.run(run_level(servers[mode][1], mode, clients, pool, args.seed,
+                                            args.warmup, args.duration))
                 print(res.row(), flush=True)
                 results.append(res)
-        finally:
+    finally:
+        for proc, _ in servers.values():
             proc.terminate()
             proc.wait(timeout=60)
     header = ("| batching | clients | requests/s | views/s | p50 ms | p95 ms | p99 ms | "
@@ -242,7 +248,10 @@ def main() -> int:
         f"Images: {source}; 1..8 views per request (seeded), boxes given, mesh=none.",
         f"Each level: {args.warmup:.0f} s warm-up, then {args.duration:.0f} s measured; "
         "client and server share the machine.",
-        "", header, *[r.row() for r in results],
+        f"Load average (1/5/15 min) before: {load_before[0]:.1f}/{load_before[1]:.1f}/"
+        f"{load_before[2]:.1f}, after: " + "/".join(f"{v:.1f}" for v in os.getloadavg()) +
+        " (above ~2 means other jobs shared the 2 cores).",
+        "", header, *[r.row() for r in sorted(results, key=lambda r: (r.mode, r.clients))],
     ]
     by = {(r.mode, r.clients): r for r in results}
     for c in (int(c) for c in args.clients.split(",")):
