@@ -9,6 +9,9 @@ import torch
 
 FIXTURES = Path(__file__).parent / "fixtures"
 
+# One intra-op thread: two OpenMP threads spin against each other on a loaded 2-core box.
+torch.set_num_threads(1)
+
 
 @pytest.fixture(autouse=True)
 def _seed() -> None:
