@@ -111,6 +111,17 @@ def test_concurrent_mixed_requests_all_succeed_and_share_batches(server: str) ->
     for r, v in zip(responses, counts, strict=True):
         assert len(r.json()["views"]) == v
     assert max(r.json()["batch"]["requests"] for r in responses) > 1
+    # The same request gives the same result whether it ran alone or shared a batch.
+    shared = next(i for i, r in enumerate(responses) if r.json()["batch"]["requests"] > 1)
+    batched = responses[shared].json()
+    alone = httpx.post(server + "/reconstruct", files=payloads[shared], params={"mesh": "none"},
+                       headers={"Authorization": f"Bearer {API_KEY}"}, timeout=60).json()
+    assert alone["batch"]["requests"] == 1
+    np.testing.assert_allclose(batched["betas"], alone["betas"], atol=1e-5)
+    np.testing.assert_allclose(batched["body_pose_aa"], alone["body_pose_aa"], atol=1e-4)
+    for a, b in zip(alone["views"], batched["views"], strict=True):
+        np.testing.assert_allclose(b["weak_cam"], a["weak_cam"], atol=1e-5)
+        np.testing.assert_allclose(b["keypoints_2d"], a["keypoints_2d"], atol=2e-3)
     after = httpx.get(server + "/metrics").text
     grew = (_histogram_count_above_one(after, "uhmr_batch_requests")
             - _histogram_count_above_one(before, "uhmr_batch_requests"))
