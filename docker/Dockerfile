@@ -50,16 +50,21 @@ RUN pip install --no-deps . \
 # runtime: the same base, the venv, a non-root user; no compilers, no pip cache, no sources.
 FROM ${PYTHON_IMAGE} AS runtime
 
-# Mesa's EGL is needed only to render overlay pictures (model.data.render, moderngl on EGL);
-# POST /reconstruct never renders, so the default image leaves it out (saves ~100 MB).
+# Mesa's EGL (llvmpipe) is needed only to render pictures in the container (model.data.render,
+# moderngl on EGL: `uhmr synth`, overlays); POST /reconstruct never renders, so the default
+# image leaves it out (about 350 MB). glcontext opens the unversioned libGL.so / libEGL.so,
+# which Debian ships only in -dev packages, hence the two links.
 ARG WITH_EGL=false
 # DL3008: the Debian release is pinned by the base image tag; pinning exact package versions
 # would break the build at every Debian point release.
 # hadolint ignore=DL3008
 RUN if [ "$WITH_EGL" = "true" ]; then \
         apt-get update \
-        && apt-get install -y --no-install-recommends libegl1 libgl1-mesa-dri \
-        && rm -rf /var/lib/apt/lists/*; \
+        && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri \
+        && rm -rf /var/lib/apt/lists/* \
+        && for lib in libGL libEGL; do \
+               so="$(find /usr/lib -name "$lib.so.1" -print -quit)" && ln -sf "$so" "${so%.1}"; \
+           done; \
     fi \
     && groupadd --system --gid 10001 uhmr \
     && useradd --system --uid 10001 --gid uhmr --create-home --home-dir /home/uhmr uhmr \

@@ -17,7 +17,7 @@
 #   VERIFY_VIEWS_DIR folder of view_*.png to send, default docker/fixtures
 #   VERIFY_MODELS_DIR host folder mounted read-only at /models (user SMPL files, checkpoints)
 #   VERIFY_ENV       extra settings for the container, e.g. "UHMR_SMPL_FILE=/models/b.npz"
-#   KEEP_IMAGE=1     keep the built image (default: removed with the container)
+#   KEEP_IMAGE=1     keep the built image and the build cache (default: both removed)
 #   PURGE=1          afterwards, delete all of $VERIFY_ROOT (stand-in base and build cache too)
 #   HADOLINT         hadolint binary (default: hadolint on PATH or /tmp/hl/bin/hadolint)
 set -euo pipefail
@@ -43,8 +43,8 @@ cleanup() {
     fi
     if [ "${KEEP_IMAGE:-0}" != 1 ]; then
         podman rmi -f "$IMAGE" >/dev/null 2>&1 || true
+        podman image prune -f >/dev/null 2>&1 || true  # the builder stage's layers too
     fi
-    podman image prune -f >/dev/null 2>&1 || true
     [ -n "$WORK" ] && rm -rf "$WORK"
     if [ "${PURGE:-0}" = 1 ]; then
         podman system reset -f >/dev/null 2>&1 || true
