@@ -10,7 +10,8 @@
 # image's defaults (embedded body, demo checkpoint) apply otherwise. User-supplied SMPL files and
 # official checkpoints go into ${UHMR_MODELS_DIR:-./models} on the host, mounted read-only at
 # /models, e.g. UHMR_SMPL_FILE=/models/SMPL_NEUTRAL.pkl.
-name: uhmr
+# No top-level `name:`: docker-compose 1.29 rejects it; the project is named after the folder
+# (or `-p NAME`).
 
 x-uhmr-environment: &uhmr-environment
   # model (paths are inside the container: /models is the read-only mount below)

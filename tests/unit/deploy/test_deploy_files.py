@@ -133,7 +133,9 @@ def test_healthchecks_probe_ready_with_python_on_the_served_port() -> None:
 
 
 def test_compose_services_profiles_ports_and_restart() -> None:
-    services = _compose()["services"]
+    compose = _compose()
+    assert "name" not in compose and "version" not in compose  # docker-compose 1.29 and v2 alike
+    services = compose["services"]
     assert set(services) == {"uhmr", "uhmr-gpu", "uhmr-replica", "lb"}
     assert "profiles" not in services["uhmr"]
     assert services["uhmr-gpu"]["profiles"] == ["gpu"]
