@@ -4,9 +4,13 @@ Every dataset (synthetic and real) yields `MultiViewSample`s; `collate_multiview
 the largest view count in the batch. Past this point view counts travel only as ``view_mask``.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from typing import Any
 
+import numpy as np
 import torch
+from torch.utils.data import Dataset
 
 NUM_H36M_JOINTS = 17
 
@@ -86,3 +90,66 @@ def collate_multiview(samples: list[MultiViewSample]) -> MultiViewBatch:
     counts = torch.tensor([s.num_views for s in samples])
     out["view_mask"] = torch.arange(v_max)[None, :] < counts[:, None]  # (B, V)
     return MultiViewBatch(**out)
+
+
+def select_views(sample: MultiViewSample, views: Sequence[int]) -> MultiViewSample:
+    """The sample restricted to `views` (indices into its views), in that order."""
+    idx = torch.as_tensor(list(views), dtype=torch.long)
+    values = {f.name: getattr(sample, f.name) for f in fields(sample)}
+    for name in _PER_VIEW:
+        values[name] = values[name].index_select(0, idx)
+    return MultiViewSample(**values)
+
+
+class RandomViews(Dataset[MultiViewSample]):
+    """Each sample with a random subset of its views: the paper's random-view training.
+
+    Sample ``i`` in epoch ``e`` keeps ``k ~ U{min_views .. min(max_views, V_i)}`` of its
+    ``V_i`` views, a random subset in ascending view order (the official commented-out
+    random-view code: ``random.sample(range(1, 5), 1)``, then a sorted subset), drawn from
+    ``default_rng([seed, e, i])``: the same in every DataLoader worker and on every rerun.
+    Datasets with ``num_views(i)`` and ``load_views(i, views)`` (`SyntheticMultiView`)
+    decode only the kept views; others are loaded whole and cut with `select_views`.
+    The trainer plans whole steps instead (`model.training.sampling`).
+
+    Args:
+        dataset: yields `MultiViewSample`s.
+        min_views: fewest views kept (capped by the views a sample has).
+        max_views: most views kept.
+        seed: seeds the draws.
+    """
+
+    def __init__(self, dataset: Any, min_views: int = 1, max_views: int = 4, seed: int = 0
+                 ) -> None:
+        if not 1 <= min_views <= max_views:
+            raise ValueError(f"need 1 <= min_views <= max_views, got {min_views}, {max_views}")
+        self.dataset = dataset
+        self.min_views = min_views
+        self.max_views = max_views
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw new view subsets (call once per epoch, before iterating)."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def views_for(self, index: int) -> list[int]:
+        """The views sample `index` keeps this epoch."""
+        counter = getattr(self.dataset, "num_views", None)
+        available = int(counter(index)) if counter else self.dataset[index].num_views
+        high = min(self.max_views, available)
+        low = min(self.min_views, high)
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        count = int(rng.integers(low, high + 1))
+        return sorted(int(v) for v in rng.choice(available, size=count, replace=False))
+
+    def __getitem__(self, index: int) -> MultiViewSample:
+        views = self.views_for(index)
+        loader = getattr(self.dataset, "load_views", None)
+        if loader is not None:
+            sample: MultiViewSample = loader(index, views)
+            return sample
+        return select_views(self.dataset[index], views)
