@@ -154,6 +154,7 @@ main() {
     check_container
     log "/info: $(curl -fsS "http://127.0.0.1:$PORT/info" | head -c 1500)"
     reconstruct
+    log "memory after one request: $(podman stats --no-stream --format '{{.MemUsage}}' "$CONTAINER" 2>/dev/null || echo unknown)"
     t0=$SECONDS
     podman stop -t 30 "$CONTAINER" >/dev/null
     local exit_code
