@@ -99,6 +99,15 @@ def start_server(mode: str, port: int, extra_env: dict[str, str]) -> subprocess.
     raise RuntimeError("the server did not become ready")
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (all its threads), from /proc; 0 where unavailable."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def scrape(url: str) -> dict[str, float]:
     text = httpx.get(url + "/metrics", timeout=10).text
     out = {}
@@ -120,6 +129,12 @@ class LevelResult:
     latencies: list[float]
     batch_views: float
     batch_requests: float
+    server_cpu_s: float
+
+    @property
+    def cpu_ms_per_view(self) -> float:
+        """Server CPU time per served view: robust to other jobs sharing the cores."""
+        return 1000.0 * self.server_cpu_s / max(self.views, 1)
 
     def row(self) -> str:
         lat = np.asarray(self.latencies) * 1000 if self.latencies else np.zeros(1)
@@ -128,11 +143,12 @@ class LevelResult:
         return (f"| {self.mode} | {self.clients} | {self.ok / self.seconds:.2f} | "
                 f"{self.views / self.seconds:.1f} | {p50:.0f} | {p95:.0f} | {p99:.0f} | "
                 f"{100 * self.rejected / max(attempts, 1):.1f} | {self.errors} | "
-                f"{self.batch_views:.1f} | {self.batch_requests:.2f} |")
+                f"{self.batch_views:.1f} | {self.batch_requests:.2f} | "
+                f"{self.cpu_ms_per_view:.1f} |")
 
 
-async def run_level(url: str, mode: str, clients: int, pool: list[list[View]], seed: int,
-                    warmup_s: float, duration_s: float) -> LevelResult:
+async def run_level(url: str, pid: int, mode: str, clients: int, pool: list[list[View]],
+                    seed: int, warmup_s: float, duration_s: float) -> LevelResult:
     counters = {"ok": 0, "views": 0, "rejected": 0, "errors": 0}
     latencies: list[float] = []
     phase = {"measuring": False, "stop": False}
@@ -171,11 +187,13 @@ async def run_level(url: str, mode: str, clients: int, pool: list[list[View]], s
         tasks = [asyncio.create_task(client(i, http)) for i in range(clients)]
         await asyncio.sleep(warmup_s)
         before = scrape(url)
+        cpu0 = cpu_seconds(pid)
         phase["measuring"] = True
         t0 = time.monotonic()
         await asyncio.sleep(duration_s)
         phase["measuring"] = False
         seconds = time.monotonic() - t0
+        cpu1 = cpu_seconds(pid)
         after = scrape(url)
         phase["stop"] = True
         await asyncio.gather(*tasks)
@@ -185,6 +203,7 @@ async def run_level(url: str, mode: str, clients: int, pool: list[list[View]], s
         counters["errors"], latencies,
         (after["uhmr_batch_views_sum"] - before["uhmr_batch_views_sum"]) / max(batches, 1),
         (after["uhmr_batch_requests_sum"] - before["uhmr_batch_requests_sum"]) / max(batches, 1),
+        cpu1 - cpu0,
     )
 
 
@@ -230,7 +249,8 @@ def main() -> int:
         # machine's load (other jobs) hit both alike.
         for clients in (int(c) for c in args.clients.split(",")):
             for mode in modes:
-                res = asyncio.run(run_level(servers[mode][1], mode, clients, pool, args.seed,
+                proc, url = servers[mode]
+                res = asyncio.run(run_level(url, proc.pid, mode, clients, pool, args.seed,
                                             args.warmup, args.duration))
                 print(res.row(), flush=True)
                 results.append(res)
@@ -239,8 +259,8 @@ def main() -> int:
             proc.terminate()
             proc.wait(timeout=60)
     header = ("| batching | clients | requests/s | views/s | p50 ms | p95 ms | p99 ms | "
-              "429 % | errors | views/batch | requests/batch |\n"
-              "|---|---|---|---|---|---|---|---|---|---|---|")
+              "429 % | errors | views/batch | requests/batch | server CPU ms/view |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [
         f"Machine: {machine()}.",
         f"Model: {info['model']['weights']} weights, {info['model']['parameters']:,} parameters, "
@@ -260,9 +280,11 @@ def main() -> int:
             p99_off = np.percentile(off.latencies, 99) if off.latencies else float("nan")
             p99_on = np.percentile(on.latencies, 99) if on.latencies else float("nan")
             gain = (on.views / on.seconds) / (off.views / off.seconds)
+            cpu_gain = off.cpu_ms_per_view / max(on.cpu_ms_per_view, 1e-9)
             lines.append(f"\n{c} clients: batching on gives {gain:.2f}x the "
                          f"views/s of batching off; p99 {p99_on * 1000:.0f} ms vs "
-                         f"{p99_off * 1000:.0f} ms.")
+                         f"{p99_off * 1000:.0f} ms; {cpu_gain:.2f}x fewer server CPU ms "
+                         "per view.")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out is not None:

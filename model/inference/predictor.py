@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import torch
 
-from model.data.crop import CropTransform, crop_image, normalise_image, square_box
+from model.data.crop import IMAGENET_MEAN, IMAGENET_STD, CropTransform, crop_image, square_box
 from model.geometry.camera import (
     CROP_SIZE_PX,
     FOCAL_LENGTH_PX,
@@ -47,6 +47,22 @@ logger = logging.getLogger(__name__)
 BoxSource = Literal["given", "detected", "full_image"]
 Box = tuple[float, float, float, float]
 BOX_EXPAND = 1.2  # crop side = BOX_EXPAND * longer side of the person box (as training)
+
+
+_MEAN = np.asarray(IMAGENET_MEAN, dtype=np.float32)
+_STD = np.asarray(IMAGENET_STD, dtype=np.float32)
+
+
+def normalise_crop(crop: np.ndarray) -> torch.Tensor:
+    """uint8 RGB (S, S, 3) -> float32 (3, S, S), ImageNet-normalised.
+
+    The same float32 operations as `model.data.crop.normalise_image`, so the same bits, but in
+    numpy: torch would open an OpenMP team in every preparing thread, whose spinning threads
+    then compete with the forward pass for the cores.
+    """
+    x = crop.astype(np.float32) / np.float32(255.0)
+    x = (x - _MEAN) / _STD
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
 
 
 class InferenceError(ValueError):
@@ -205,7 +221,7 @@ class Predictor:
                 else:
                     box, source = (0.0, 0.0, float(w), float(h)), "full_image"
             transform = square_box(box, self.input_size, expand=BOX_EXPAND)
-            crop = normalise_image(crop_image(image, transform))
+            crop = normalise_crop(crop_image(image, transform))
             views.append(PreparedView(crop, transform, box, source, (w, h)))
         return PreparedRequest(tuple(views))
 

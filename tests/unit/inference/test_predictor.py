@@ -92,3 +92,11 @@ def test_to_dict_is_json_ready(predictor: Predictor, tmp_path: Path) -> None:
     back = json.loads(text)
     assert len(back["betas"]) == 10 and len(back["body_pose_aa"]) == 23
     assert np.asarray(back["views"][0]["keypoints_2d"]).shape == (17, 2)
+
+
+def test_numpy_normalisation_matches_the_crop_module_bit_for_bit() -> None:
+    from model.data.crop import normalise_image
+    from model.inference.predictor import normalise_crop
+
+    crop = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    assert torch.equal(normalise_crop(crop), normalise_image(crop))
