@@ -213,7 +213,15 @@ def tposed_shapes(
 def build(config: BuildConfig) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """All arrays of the default body, and a report of what was measured on the way."""
     start = time.perf_counter()
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)  # one thread: the same floating-point sums on every run
+    try:
+        return _build(config, start)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _build(config: BuildConfig, start: float) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     model = _anny_model()
     labels = list(model.bone_labels)
     faces = model.faces.numpy().astype(np.int64)
@@ -221,6 +229,7 @@ def build(config: BuildConfig) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     rng = np.random.default_rng(config.seed)
     phenotypes = sample_phenotypes(config, config.num_shapes + config.num_holdout, rng)
     verts, bone_heads = tposed_shapes(model, phenotypes, config)
+    logger.info("T-posed %d shapes in %.1f s", len(verts), time.perf_counter() - start)
     joints = np.stack([bone_heads[:, idx].mean(axis=1) for idx in locate], axis=1)  # (N, 24, 3)
     fit, held = slice(0, config.num_shapes), slice(config.num_shapes, None)
 
@@ -235,6 +244,7 @@ def build(config: BuildConfig) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     weights = fitting.smooth_weights(weights, faces, config.weight_smoothing)
     weights = fitting.sparsify_rows(weights, config.min_weight, config.max_influences)
 
+    logger.info("shape space and weights done at %.1f s", time.perf_counter() - start)
     j_regressor = fit_joint_regressor(recon[fit], joints[fit], mean, weights)
     h36m = h36m_definitions(mean, j_regressor, weights)
     report = _report(config, verts, recon, joints, j_regressor, mean, shapedirs, explained, held)

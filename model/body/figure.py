@@ -61,8 +61,11 @@ def shade(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return tri[:, :, :2], grey, tri[:, :, 2].mean(axis=1)
 
 
+VIEWS: tuple[tuple[str, float], ...] = (("front", 0.0), ("three-quarter", -50.0))
+
+
 def draw(model: SMPL, out: Path, poses: dict[str, dict[str, tuple[float, float, float]]]) -> None:
-    """Render `model` (mean shape) in each pose, front view, one panel each, into `out`."""
+    """Render `model` (mean shape) in each pose, one column per pose, one row per view."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,20 +77,25 @@ def draw(model: SMPL, out: Path, poses: dict[str, dict[str, tuple[float, float, 
     with torch.no_grad():
         output = model(torch.zeros(n, model.num_betas), body_pose, torch.eye(3).expand(n, 3, 3))
     faces = model.faces.numpy()
-    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 4.2), dpi=110)
-    for ax, title, verts in zip(axes, poses, output.vertices.numpy(), strict=True):
-        tri, grey, depth = shade(verts, faces)
-        front = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]) > 0
-        order = np.argsort(depth[front])
-        colours = np.stack([grey * 0.92, grey * 0.78, grey * 0.68], axis=1)[front][order]
-        ax.add_collection(PolyCollection(list(tri[front][order]), facecolors=colours,
-                                         edgecolors=colours, linewidths=0.2))  # fmt: skip
-        ax.set_xlim(-0.95, 0.95)
-        ax.set_ylim(verts[:, 1].min() - 0.05, verts[:, 1].min() + 1.95)
-        ax.set_aspect("equal")
-        ax.set_title(title, fontsize=10)
-        ax.axis("off")
-    fig.suptitle("Default body (betas = 0), front view; body's left on the right", fontsize=10)
+    fig, axes = plt.subplots(len(VIEWS), n, figsize=(3.0 * n, 3.6 * len(VIEWS)), dpi=110,
+                             squeeze=False)  # fmt: skip
+    for row, (view, yaw_deg) in enumerate(VIEWS):
+        yaw = np.radians(yaw_deg)
+        turn = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
+        for ax, title, verts in zip(axes[row], poses, output.vertices.numpy(), strict=True):
+            tri, grey, depth = shade(verts @ turn.T, faces)
+            edge1, edge2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+            front = edge1[:, 0] * edge2[:, 1] - edge1[:, 1] * edge2[:, 0] > 0
+            order = np.argsort(depth[front])
+            colours = np.stack([grey * 0.92, grey * 0.78, grey * 0.68], axis=1)[front][order]
+            ax.add_collection(PolyCollection(list(tri[front][order]), facecolors=colours,
+                                             edgecolors=colours, linewidths=0.2))  # fmt: skip
+            ax.set_xlim(-0.95, 0.95)
+            ax.set_ylim(verts[:, 1].min() - 0.05, verts[:, 1].min() + 1.95)
+            ax.set_aspect("equal")
+            ax.set_title(f"{title}, {view}", fontsize=9)
+            ax.axis("off")
+    fig.suptitle("Default body (betas = 0); front: the body's left is on the right", fontsize=10)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)

@@ -27,13 +27,16 @@ def shape_pca(shapes: np.ndarray, num_components: int) -> tuple[np.ndarray, np.n
     flat = shapes.reshape(n, m * 3)
     mean = flat.mean(axis=0)
     centred = flat - mean
-    _, sing, vt = np.linalg.svd(centred, full_matrices=False)
-    comps = vt[:num_components]
+    # eigen-decomposition of the (N, N) Gram matrix: much cheaper than an SVD of (N, 3M)
+    eigval, eigvec = np.linalg.eigh(centred @ centred.T)
+    order = np.argsort(eigval)[::-1][:num_components]
+    sing = np.sqrt(np.clip(eigval[order], 0.0, None))
+    comps = (eigvec[:, order].T @ centred) / sing[:, None]  # (S, 3M) unit rows
     signs = np.sign(comps[np.arange(num_components), np.abs(comps).argmax(axis=1)])
     comps = comps * signs[:, None]
-    std = sing[:num_components] / np.sqrt(n - 1)
+    std = sing / np.sqrt(n - 1)
     shapedirs = (comps * std[:, None]).T.reshape(m, 3, num_components)
-    explained = sing[:num_components] ** 2 / np.sum(sing**2)
+    explained = sing**2 / np.clip(eigval, 0.0, None).sum()
     return mean.reshape(m, 3), shapedirs, explained
 
 
@@ -60,7 +63,11 @@ def nnls(a: np.ndarray, b: np.ndarray, max_iter: int = 500) -> np.ndarray:
         while True:
             idx = np.where(passive)[0]
             z = np.zeros(k)
-            z[idx] = np.linalg.lstsq(ata[np.ix_(idx, idx)], atb[idx], rcond=None)[0]
+            sub = ata[np.ix_(idx, idx)]
+            try:
+                z[idx] = np.linalg.solve(sub, atb[idx])
+            except np.linalg.LinAlgError:  # dependent columns: fall back to least squares
+                z[idx] = np.linalg.lstsq(sub, atb[idx], rcond=None)[0]
             if np.all(z[idx] > 0):
                 x = z
                 break

@@ -5,9 +5,10 @@ import pytest
 import torch
 from torch.testing import assert_close
 
+from model.body.files import read_model_file
 from model.body.joints import SMPL_PARENTS
 from model.body.lbs import blend_shapes, lbs, rigid_transforms, vertices_to_joints
-from model.body.smpl import SMPL
+from model.body.smpl import DEFAULT_BODY_PATH, SMPL, load_default_body
 from model.geometry.rotation import axis_angle_to_matrix
 from tests.unit.body.conftest import random_body_arrays
 
@@ -29,7 +30,9 @@ def reference_smpl(arrays: dict[str, np.ndarray], betas: np.ndarray, pose_aa: np
     joints = arrays["J_regressor"] @ t_shaped  # J(beta)
     rots = [_rodrigues(p) for p in pose_aa]
     feature = np.concatenate([(r - np.eye(3)).ravel() for r in rots[1:]])
-    t_posed = t_shaped + arrays["posedirs"] @ feature  # + B_P(theta)
+    t_posed = t_shaped.copy()
+    if "posedirs" in arrays:
+        t_posed += arrays["posedirs"] @ feature  # + B_P(theta)
     world = []
     for k in range(24):
         local = np.eye(4)
@@ -41,17 +44,20 @@ def reference_smpl(arrays: dict[str, np.ndarray], betas: np.ndarray, pose_aa: np
         remove_rest = np.eye(4)
         remove_rest[:3, 3] = -joints[k]
         skinning.append(world[k] @ remove_rest)
-    verts = np.zeros_like(t_posed)
-    for i in range(len(t_posed)):
-        blended = sum(arrays["weights"][i, k] * skinning[k] for k in range(24))
-        verts[i] = (blended @ np.append(t_posed[i], 1.0))[:3]
+    # v'_i = sum_k w_ik G'_k [v_i; 1]
+    blended = np.einsum("ik,kab->iab", arrays["weights"], np.stack(skinning))
+    homogeneous = np.concatenate([t_posed, np.ones((len(t_posed), 1))], axis=1)
+    verts = np.einsum("iab,ib->ia", blended, homogeneous)[:, :3]
     return verts, np.stack([w[:3, 3] for w in world])
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_matches_numpy_reference(dtype: torch.dtype) -> None:
-    arrays = random_body_arrays(seed=1)
+    # the layer stores float32 buffers; give the reference the same rounded values
+    arrays = {k: v.astype(np.float32).astype(np.float64) if v.dtype.kind == "f" else v
+              for k, v in random_body_arrays(seed=1).items()}  # fmt: skip
     model = SMPL.from_arrays(arrays, "random").to(dtype)
+    tol = 1e-5 if dtype == torch.float32 else 1e-10
     rng = np.random.default_rng(2)
     betas = rng.normal(size=(4, 10))
     pose_aa = rng.normal(scale=0.6, size=(4, 24, 3))
@@ -61,7 +67,21 @@ def test_matches_numpy_reference(dtype: torch.dtype) -> None:
         verts, joints = reference_smpl(arrays, betas[b], pose_aa[b])
         err_v = np.abs(out.vertices[b].double().numpy() - verts).max()
         err_j = np.abs(out.joints[b].double().numpy() - joints).max()
-        assert err_v < 1e-5 and err_j < 1e-5, (err_v, err_j)
+        assert err_v < tol and err_j < tol, (err_v, err_j)
+
+
+def test_default_body_matches_numpy_reference() -> None:
+    arrays = read_model_file(DEFAULT_BODY_PATH)
+    model = load_default_body()  # float32
+    rng = np.random.default_rng(6)
+    betas = rng.normal(size=(2, 10))
+    pose_aa = rng.normal(scale=0.5, size=(2, 24, 3))
+    rot = axis_angle_to_matrix(torch.tensor(pose_aa, dtype=torch.float32))
+    out = model(torch.tensor(betas, dtype=torch.float32), rot[:, 1:], rot[:, 0])
+    for b in range(2):
+        verts, joints = reference_smpl(arrays, betas[b], pose_aa[b])
+        assert np.abs(out.vertices[b].double().numpy() - verts).max() < 1e-5
+        assert np.abs(out.joints[b].double().numpy() - joints).max() < 1e-5
 
 
 def test_zero_pose_gives_template_and_its_joints(body_arrays) -> None:
@@ -112,6 +132,10 @@ def test_translation_moves_everything(body_arrays) -> None:
         assert_close(getattr(moved, name), getattr(plain, name) + transl[:, None])
 
 
+def _split(rot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    return rot[:, 1:], rot[:, 0]
+
+
 def test_gradients_reach_pose_and_shape(body_arrays) -> None:
     model = SMPL.from_arrays(body_arrays, "random").double()
     betas = torch.zeros(1, 10, dtype=torch.float64, requires_grad=True)
@@ -121,10 +145,17 @@ def test_gradients_reach_pose_and_shape(body_arrays) -> None:
     (out.vertices.square().sum() + out.joints.sum()).backward()
     assert betas.grad is not None and betas.grad.abs().sum() > 0
     assert aa.grad is not None and torch.isfinite(aa.grad).all() and aa.grad.abs().sum() > 0
+    probe = torch.randn(1, model.num_vertices, 3, dtype=torch.float64)
+    base = 0.3 * torch.randn(1, 24, 3, dtype=torch.float64)
+
+    def probed(b: torch.Tensor, knee: torch.Tensor) -> torch.Tensor:
+        aa = torch.cat([base[:, :4], knee[:, None], base[:, 5:]], dim=1)
+        return (model(b, *_split(axis_angle_to_matrix(aa))).vertices * probe).sum()
+
     assert torch.autograd.gradcheck(
-        lambda b: model(b, rot.detach()[:, 1:], rot.detach()[:, 0]).vertices,
-        (torch.randn(1, 10, dtype=torch.float64, requires_grad=True),),
-    )
+        probed, (torch.randn(1, 10, dtype=torch.float64, requires_grad=True),
+                 base[:, 4].clone().requires_grad_()),
+    )  # fmt: skip
 
 
 def test_rigid_transforms_chain_follows_the_tree() -> None:
