@@ -29,14 +29,15 @@ RUN python -m venv /opt/venv \
     && PIP_FIND_LINKS="$TORCH_FIND_LINKS" pip install --index-url "$TORCH_INDEX_URL" "torch==${TORCH_VERSION}"
 
 # The runtime dependencies, read from pyproject.toml (no dev extras), in their own layer so a
-# source change does not re-download them. torch is already satisfied.
+# source or README change does not re-download them. torch is already satisfied.
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml ./
 RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
         >/tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt
 
 # The project itself (non-editable, with model/body/assets and model/assets as package data).
+COPY README.md ./
 COPY model ./model
 COPY service ./service
 # torch's C++ headers and C++ test binaries (~150 MB) serve only extension builds and torch's
