@@ -81,13 +81,17 @@ def segment_distances(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.nda
     c = (d1 * r).sum(-1)
     b = (d1 * d2).sum(-1)
     eps = 1e-12
+    a_ok, e_ok = a > eps, e > eps  # False: that segment is a point
     denom = a * e - b * b
     s = np.where(denom > eps, np.clip((b * f - c * e) / np.maximum(denom, eps), 0.0, 1.0), 0.0)
-    t = (b * s + f) / np.maximum(e, eps)
+    t = np.where(e_ok, (b * s + f) / np.maximum(e, eps), 0.0)
     # t outside [0, 1]: clamp it and recompute s for that end of the second segment
     s = np.where(t < 0.0, np.clip(-c / np.maximum(a, eps), 0.0, 1.0), s)
     s = np.where(t > 1.0, np.clip((b - c) / np.maximum(a, eps), 0.0, 1.0), s)
     t = np.clip(t, 0.0, 1.0)
+    s = np.where(e_ok, s, np.clip(-c / np.maximum(a, eps), 0.0, 1.0))
+    s = np.where(a_ok, s, 0.0)
+    t = np.where(a_ok, t, np.where(e_ok, np.clip(f / np.maximum(e, eps), 0.0, 1.0), 0.0))
     closest1 = p1 + d1 * s[:, None]
     closest2 = p2 + d2 * t[:, None]
     out: np.ndarray = np.linalg.norm(closest1 - closest2, axis=-1)

@@ -124,12 +124,15 @@ def cone_limit(limb: str, phi_deg: float) -> float:
 
 
 def clip_params(params: Params) -> Params:
-    """Every angle clipped to `PARAM_LIMITS` and the limb cones; missing angles become 0."""
+    """Every angle clipped to `PARAM_LIMITS` and the limb cones; missing angles become 0.
+
+    The limb directions ``*_phi`` wrap around (270 = -90) instead of clipping.
+    """
     out = {name: float(np.clip(params.get(name, 0.0), lo, hi))
            for name, (lo, hi) in PARAM_LIMITS.items()}
     for s in _SIDES:
         for limb in ("leg", "arm"):
-            phi = (out[f"{s}_{limb}_phi"] + 180.0) % 360.0 - 180.0
+            phi = (float(params.get(f"{s}_{limb}_phi", 0.0)) + 180.0) % 360.0 - 180.0
             out[f"{s}_{limb}_phi"] = phi
             out[f"{s}_{limb}_theta"] = min(out[f"{s}_{limb}_theta"], cone_limit(limb, phi))
     return out
@@ -162,7 +165,8 @@ def params_to_rotations(params: Params) -> tuple[np.ndarray, np.ndarray]:
 
     Returns:
         body_pose (23, 3, 3) local joint rotations (joints 1..23) and global_orient (3, 3),
-        the root's rotation in the world, float64.
+        the root's rotation in the world, float64. All angles 0 is the T-pose with the arms
+        hanging down; the rest pose (T-pose) has ``*_arm_theta = 90``.
     """
     p = {name: float(params.get(name, 0.0)) for name in PARAM_LIMITS}
     rot = np.tile(np.eye(3), (24, 1, 1))
