@@ -246,7 +246,7 @@ def _build(config: BuildConfig, start: float) -> tuple[dict[str, np.ndarray], di
 
     logger.info("shape space and weights done at %.1f s", time.perf_counter() - start)
     j_regressor = fit_joint_regressor(recon[fit], joints[fit], mean, weights)
-    h36m = h36m_definitions(mean, j_regressor, weights)
+    h36m = h36m_definitions(mean, j_regressor, faces)
     report = _report(config, verts, recon, joints, j_regressor, mean, shapedirs, explained, held)
     report["build_seconds"] = round(time.perf_counter() - start, 1)
     arrays: dict[str, np.ndarray] = {

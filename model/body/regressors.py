@@ -9,9 +9,6 @@ import numpy as np
 from model.body.fitting import fit_point_regressor
 from model.body.joints import H36M_JOINT_NAMES, SMPL_JOINT_NAMES, SMPL_PARENTS
 
-HEAD = SMPL_JOINT_NAMES.index("head")
-
-
 # The joint whose direction from joint j gives the axis of j's cross-section; joints not
 # listed use the direction from their parent.
 AXIS_CHILD = {
@@ -80,38 +77,54 @@ def fit_joint_regressor(
     return np.stack(rows)
 
 
-def _ring(mean: np.ndarray, members: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Uniform weights over the `members` vertices whose height y lies in [lo, hi)."""
-    sel = members & (mean[:, 1] >= lo) & (mean[:, 1] < hi)
-    row = sel.astype(np.float64)
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(M,) a third of the area of each vertex's faces, square metres."""
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    out = np.zeros(len(vertices))
+    np.add.at(out, faces.reshape(-1), np.repeat(area / 3.0, 3))
+    return out
+
+
+def _band(mean: np.ndarray, area: np.ndarray, members: np.ndarray, lo: float, hi: float
+          ) -> np.ndarray:  # fmt: skip
+    """Area-weighted mean of the `members` vertices whose height y lies in [lo, hi): the
+    centre of that band of surface, whatever the local mesh density."""
+    row = np.where(members & (mean[:, 1] >= lo) & (mean[:, 1] < hi), area, 0.0)
     return np.asarray(row / row.sum())
 
 
-def h36m_definitions(mean: np.ndarray, j_regressor: np.ndarray, weights: np.ndarray) -> np.ndarray:
+def h36m_definitions(mean: np.ndarray, j_regressor: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """The (17, M) H36M-17 regressor, joint by joint:
 
     - pelvis: the mean of the two hip joints (H36M's root sits between the hips);
     - hips, knees, ankles, shoulders, elbows, wrists: the SMPL joints' own rows;
     - neck (H36M's thorax / LSP neck): the SMPL neck joint (base of the neck);
     - spine: halfway between that pelvis and the neck;
-    - nose (the official code's jaw slot): the centre of the head's horizontal cross-section
-      2.5 +- 1 cm below the nose tip (mouth level);
-    - head: the centre of the head's cross-section 5.5 +- 1.5 cm below the crown (forehead).
+    - nose (the official code's jaw slot): the centre of the band of head surface 1.5-3.5 cm
+      below the nose tip (mouth level);
+    - head: the centre of the band of head surface 4-7 cm below the crown (forehead level).
+    "The head" is every vertex more than 3 cm above the SMPL neck joint and within 15 cm of
+    the midline; a band's centre is its area-weighted vertex mean. The bands are chosen on the
+    template, so the rows follow shape.
 
     Args:
-        mean: (M, 3) template; j_regressor: (24, M); weights: (M, 24) skinning weights.
+        mean: (M, 3) template; j_regressor: (24, M); faces: (F, 3).
     """
     row = {name: j_regressor[i] for i, name in enumerate(SMPL_JOINT_NAMES)}
     pelvis = 0.5 * (row["left_hip"] + row["right_hip"])
-    head = (weights[:, HEAD] > 0.5) & (mean[:, 1] > (row["neck"] @ mean)[1])
+    neck = row["neck"] @ mean
+    area = vertex_areas(mean, faces)
+    # the head and neck above the shoulders: every vertex there, whatever joint skins it
+    head = (mean[:, 1] > neck[1] + 0.03) & (np.abs(mean[:, 0]) < 0.15)
     crown = mean[head, 1].max()
     nose_tip = mean[np.where(head)[0][mean[head, 2].argmax()], 1]
     defined = {
         "pelvis": pelvis,
         "spine": 0.5 * (pelvis + row["neck"]),
         "neck": row["neck"],
-        "nose": _ring(mean, head, nose_tip - 0.035, nose_tip - 0.015),
-        "head": _ring(mean, head, crown - 0.07, crown - 0.04),
+        "nose": _band(mean, area, head, nose_tip - 0.035, nose_tip - 0.015),
+        "head": _band(mean, area, head, crown - 0.07, crown - 0.04),
     }
     for side in ("left", "right"):
         for part in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist"):
