@@ -11,6 +11,7 @@ camera, lighting and background.
 """
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -86,7 +87,16 @@ def part_colors(
 
 
 def _random_color(rng: np.random.Generator) -> np.ndarray:
-    return rng.uniform(0.0, 255.0, size=3)
+    return rng.uniform(0.0, 255.0, size=3).astype(np.float32)
+
+
+@lru_cache(maxsize=8)
+def _grid(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (x, y), each (H, W) float32, divided by the longer side."""
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32) / max(width, height)
+    xx.setflags(write=False)
+    yy.setflags(write=False)
+    return xx, yy
 
 
 def random_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
@@ -96,38 +106,35 @@ def random_background(rng: np.random.Generator, width: int, height: int) -> np.n
         (height, width, 3) uint8 RGB.
     """
     kind = int(rng.integers(4))
-    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
-    xx /= max(width, height)
-    yy /= max(width, height)
+    xx, yy = _grid(width, height)
     if kind == 0:  # smooth colour blobs: a coarse random grid, bicubically enlarged
         cells = int(rng.integers(2, 9))
         grid = rng.uniform(0.0, 255.0, size=(cells, cells, 3)).astype(np.float32)
         out = cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC)
     elif kind == 1:  # linear gradient between two colours
         angle = rng.uniform(0.0, 2.0 * np.pi)
-        ramp = np.cos(angle) * xx + np.sin(angle) * yy
+        ramp = np.float32(np.cos(angle)) * xx + np.float32(np.sin(angle)) * yy
         ramp = (ramp - ramp.min()) / max(float(np.ptp(ramp)), 1e-6)
         a, b = _random_color(rng), _random_color(rng)
         out = a + ramp[..., None] * (b - a)
     elif kind == 2:  # stripes or a checkerboard
         angle = rng.uniform(0.0, np.pi)
         freq = rng.uniform(3.0, 25.0)
-        u = np.cos(angle) * xx + np.sin(angle) * yy
-        pattern = np.sin(2.0 * np.pi * freq * u)
+        c, s, w = (np.float32(x) for x in (np.cos(angle), np.sin(angle), 2.0 * np.pi * freq))
+        pattern = np.sin(w * (c * xx + s * yy))
         if rng.random() < 0.5:
-            v = -np.sin(angle) * xx + np.cos(angle) * yy
-            pattern = pattern * np.sin(2.0 * np.pi * freq * v)
+            pattern = pattern * np.sin(w * (c * yy - s * xx))
         mix = (pattern > 0).astype(np.float32) if rng.random() < 0.5 else 0.5 + 0.5 * pattern
         a, b = _random_color(rng), _random_color(rng)
         out = a + mix[..., None] * (b - a)
     else:  # a wall above a floor, split by a near-horizontal line
-        horizon = rng.uniform(0.3, 0.8) * height / max(width, height)
-        slope = rng.uniform(-0.2, 0.2)
+        horizon = np.float32(rng.uniform(0.3, 0.8) * height / max(width, height))
+        slope = np.float32(rng.uniform(-0.2, 0.2))
         floor = (yy > horizon + slope * (xx - 0.5)).astype(np.float32)[..., None]
         wall, ground = _random_color(rng), _random_color(rng)
-        shade = 1.0 - 0.4 * yy[..., None] * rng.uniform(0.0, 1.0)
+        shade = 1.0 - np.float32(0.4 * rng.uniform(0.0, 1.0)) * yy[..., None]
         out = (wall * (1.0 - floor) + ground * floor) * shade
-    grain = rng.normal(0.0, rng.uniform(0.0, 10.0), size=(height, width, 1))
+    grain = rng.standard_normal((height, width, 1), dtype=np.float32) * rng.uniform(0.0, 10.0)
     return np.clip(out + grain, 0.0, 255.0).astype(np.uint8)
 
 
@@ -210,7 +217,7 @@ def photometric_jitter(
     values = (image.astype(np.float32) - 128.0) * contrast + 128.0 + brightness
     sigma = rng.uniform(*config.noise_std)
     if sigma > 0:
-        values += rng.normal(0.0, sigma, size=values.shape).astype(np.float32)
+        values += rng.standard_normal(values.shape, dtype=np.float32) * np.float32(sigma)
     out: np.ndarray = np.clip(values, 0.0, 255.0).astype(np.uint8)
     if rng.random() < config.blur_prob:
         out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.5, 1.2))

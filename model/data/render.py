@@ -242,15 +242,15 @@ class Renderer:
         if key not in self._targets:
             ctx = self._ctx
             size = (width, height)
-            resolve = ctx.framebuffer(color_attachments=[ctx.renderbuffer(size, 4)])
             if self.samples > 0:
+                resolve = ctx.framebuffer(color_attachments=[ctx.renderbuffer(size, 4)])
                 draw = ctx.framebuffer(
                     color_attachments=[ctx.renderbuffer(size, 4, samples=self.samples)],
                     depth_attachment=ctx.depth_renderbuffer(size, samples=self.samples),
                 )
             else:
-                draw = ctx.framebuffer(color_attachments=resolve.color_attachments,
-                                       depth_attachment=ctx.depth_renderbuffer(size))
+                resolve = draw = ctx.framebuffer(color_attachments=[ctx.renderbuffer(size, 4)],
+                                                 depth_attachment=ctx.depth_renderbuffer(size))
             self._targets[key] = (draw, resolve)
         return self._targets[key]
 
