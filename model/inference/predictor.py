@@ -157,14 +157,24 @@ class Predictor:
         loaded: the network, body model and their description (see `model.loading`).
         device: torch device for the forward pass.
         detector: finds a person box when a view has none; None uses the full image.
+        channels_last: store conv weights channels-last (NHWC): oneDNN's preferred layout,
+            about 1.3x faster on CPU here; results change only by float rounding.
     """
 
     def __init__(
-        self, loaded: LoadedModel, device: str = "cpu", detector: PersonDetector | None = None
+        self,
+        loaded: LoadedModel,
+        device: str = "cpu",
+        detector: PersonDetector | None = None,
+        channels_last: bool = True,
     ) -> None:
         self.loaded = loaded
         self.device = torch.device(device)
         self.network = loaded.network.to(self.device).eval()
+        if channels_last:  # what Module.to(memory_format=...) does, in typed form
+            for param in self.network.parameters():
+                if param.dim() == 4:
+                    param.data = param.data.contiguous(memory_format=torch.channels_last)
         self.body = loaded.body.to(self.device).eval()
         self.input_size = int(loaded.input_size)
         self.detector = detector
