@@ -24,78 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from model.data import shaders
+
 logger = logging.getLogger(__name__)
 
 NEAR_M = 0.05  # clip planes of the GL projection, metres along the optical axis
 FAR_M = 200.0
-
-_VERTEX_SHADER = """
-#version 330
-uniform mat3 rotation;
-uniform vec3 translation;
-uniform mat4 projection;
-in vec3 in_position;
-in vec3 in_normal;
-in vec3 in_color;
-out vec3 v_position;
-out vec3 v_normal;
-out vec3 v_color;
-void main() {
-    vec3 p = rotation * in_position + translation;
-    v_position = p;
-    v_normal = rotation * in_normal;
-    v_color = in_color;
-    gl_Position = projection * vec4(p, 1.0);
-}
-"""
-
-# Blinn-Phong with one directional light; normals are turned towards the viewer, so the
-# shading does not depend on triangle winding (the y flip in `projection` reverses it).
-_FRAGMENT_SHADER = """
-#version 330
-uniform vec3 light_direction;
-uniform vec3 light_color;
-uniform float ambient;
-uniform float diffuse;
-uniform float specular;
-uniform float shininess;
-in vec3 v_position;
-in vec3 v_normal;
-in vec3 v_color;
-out vec4 f_color;
-void main() {
-    vec3 n = normalize(v_normal);
-    vec3 to_eye = normalize(-v_position);
-    if (dot(n, to_eye) < 0.0) n = -n;
-    float lambert = max(dot(n, light_direction), 0.0);
-    vec3 halfway = normalize(light_direction + to_eye);
-    float highlight = pow(max(dot(n, halfway), 0.0), shininess);
-    vec3 c = v_color * (ambient + diffuse * lambert * light_color)
-        + specular * highlight * light_color;
-    f_color = vec4(clamp(c, 0.0, 1.0), 1.0);
-}
-"""
-
-_BACKGROUND_VERTEX_SHADER = """
-#version 330
-out vec2 v_uv;
-void main() {
-    vec2 p = vec2(float((gl_VertexID & 1) << 2) - 1.0, float((gl_VertexID & 2) << 1) - 1.0);
-    v_uv = (p + 1.0) * 0.5;
-    gl_Position = vec4(p, 0.0, 1.0);
-}
-"""
-
-_BACKGROUND_FRAGMENT_SHADER = """
-#version 330
-uniform sampler2D background;
-in vec2 v_uv;
-out vec4 f_color;
-void main() {
-    f_color = vec4(texture(background, v_uv).rgb, 0.0);
-}
-"""
-
 
 _CURRENT = 0  # id() of the Renderer whose context is current in this process
 
@@ -226,10 +160,10 @@ class Renderer:
         self._pid = os.getpid()
         self._ctx = ctx
         _CURRENT = id(self)  # a new standalone context is current
-        self._program = ctx.program(vertex_shader=_VERTEX_SHADER,
-                                    fragment_shader=_FRAGMENT_SHADER)
-        self._bg_program = ctx.program(vertex_shader=_BACKGROUND_VERTEX_SHADER,
-                                       fragment_shader=_BACKGROUND_FRAGMENT_SHADER)
+        self._program = ctx.program(vertex_shader=shaders.BODY_VERTEX,
+                                    fragment_shader=shaders.BODY_FRAGMENT)
+        self._bg_program = ctx.program(vertex_shader=shaders.BACKGROUND_VERTEX,
+                                       fragment_shader=shaders.BACKGROUND_FRAGMENT)
         self._bg_vao = ctx.vertex_array(self._bg_program, [])
         self._buffers, self._faces, self._vao = {}, None, None
         self._targets, self._textures = {}, {}

@@ -6,20 +6,13 @@ import torch
 
 from model.body.smpl import load_default_body
 from model.config import PoseConfig
+from model.data.anatomy import PARAM_LIMITS, clip_params, cone_limit, params_to_rotations
 from model.data.collision import (
     forward_kinematics,
     segment_distances,
     self_collisions,
 )
-from model.data.poses import (
-    FAMILIES,
-    PARAM_LIMITS,
-    clip_params,
-    cone_limit,
-    params_to_rotations,
-    sample_pose,
-    validate_pose_config,
-)
+from model.data.poses import FAMILIES, sample_pose, validate_pose_config
 
 # SMPL joints of interest
 PELVIS, L_HIP, L_KNEE, L_ANKLE, NECK, HEAD = 0, 1, 4, 7, 12, 15
