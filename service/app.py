@@ -15,6 +15,10 @@ from contextlib import asynccontextmanager
 # OpenCV reads its decoder caps once, at import; images are decoded by Pillow, but keep cv2's
 # own cap far below its default of 2^30 pixels in case anything hands it a file.
 os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(64 * 1024 * 1024))
+# The forward pass shares the cores with decoding and HTTP threads: idle OpenMP workers must
+# sleep, not spin (measured on 2 cores: 1.7x less CPU per view). Read when torch first loads,
+# which under uvicorn is after this module (the model loads in the lifespan).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from fastapi import FastAPI  # noqa: E402
 from starlette.types import ASGIApp, Message, Receive, Scope, Send  # noqa: E402
