@@ -16,7 +16,7 @@ from contextlib import asynccontextmanager
 # own cap far below its default of 2^30 pixels in case anything hands it a file.
 os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(64 * 1024 * 1024))
 # The forward pass shares the cores with decoding and HTTP threads: idle OpenMP workers must
-# sleep, not spin (measured on 2 cores: 1.7x less CPU per view). Read when torch first loads,
+# sleep, not spin (on 2 shared cores: 4-5x less server CPU per view). Read when torch first loads,
 # which under uvicorn is after this module (the model loads in the lifespan).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
