@@ -25,6 +25,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import resource
 import shutil
 import subprocess
 import sys
@@ -144,20 +145,29 @@ def _in_fresh_process(job: tuple[str, int, int, int, bool], env: dict[str, str],
 
 def _racer(job: tuple[str, int, int, int, bool], barrier: object, results: object) -> None:
     os.environ["LP_NUM_THREADS"] = "0"
-    results.put(_time_moderngl(*job[1:], barrier=barrier)[1])  # type: ignore[attr-defined]
+    results.put(_time_moderngl(*job[1:], barrier=barrier))  # type: ignore[attr-defined]
 
 
-def _two_processes(job: tuple[str, int, int, int, bool]) -> float:
-    """Images per second (wall) of two single-core processes rendering at the same time."""
+def _two_processes(job: tuple[str, int, int, int, bool]) -> tuple[float, float]:
+    """Two single-core processes rendering at the same time: (wall images/s of both,
+    CPU seconds per image of the slower one)."""
     ctx = mp.get_context("spawn")
     barrier, results = ctx.Barrier(2), ctx.Queue()
     procs = [ctx.Process(target=_racer, args=(job, barrier, results)) for _ in range(2)]
     for p in procs:
         p.start()
-    walls = [results.get() for _ in procs]
+    times = [results.get() for _ in procs]
     for p in procs:
         p.join()
-    return 2.0 / max(walls)  # each did `count` images in count * wall seconds
+    # each did `count` images in count * wall seconds
+    return 2.0 / max(t[1] for t in times), max(t[0] for t in times)
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and its reaped children."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _generation(samples: int, workers: int) -> dict[str, float]:
@@ -168,10 +178,13 @@ def _generation(samples: int, workers: int) -> dict[str, float]:
     config = dataclasses.replace(SynthConfig(), num_samples=samples,
                                  samples_per_shard=max(1, samples // (2 * workers)))
     start = time.perf_counter()
+    cpu = _cpu_seconds()
     manifest = write_dataset(out, config, workers=workers, progress=False)
     wall = time.perf_counter() - start
+    cpu = _cpu_seconds() - cpu  # this process and its (finished) workers
     shutil.rmtree(out.parent)
     return {"samples_per_s": samples / wall, "views_per_s": manifest["num_views_total"] / wall,
+            "cpu_s_per_sample": cpu / samples,
             "bytes_per_sample": manifest["bytes"] / samples,
             "bytes_per_view": manifest["bytes"] / manifest["num_views_total"],
             "views_per_sample": manifest["num_views_total"] / samples, "wall_s": wall}
@@ -179,8 +192,8 @@ def _generation(samples: int, workers: int) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", type=int, default=200, help="images per measurement")
-    parser.add_argument("--samples", type=int, default=40, help="samples per generation run")
+    parser.add_argument("--images", type=int, default=300, help="images per measurement")
+    parser.add_argument("--samples", type=int, default=200, help="samples per generation run")
     parser.add_argument("--embreex-path", help="directory holding embreex, added to sys.path")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")
     args = parser.parse_args()
@@ -200,7 +213,7 @@ def main() -> None:
                  _in_fresh_process(("moderngl", 256, n, 4, False), one)))
     embree = _in_fresh_process(("embree", 256, max(20, n // 5), 0, False), one)
     rows.append(("trimesh + embreex first-hit rays, 256x256, no shading", "1 core", embree))
-    two_proc = _two_processes(("moderngl", 256, n, 0, False))
+    two_proc, two_cpu = _two_processes(("moderngl", 256, n, 0, False))
     wall_threads = _in_fresh_process(("moderngl", 256, n, 0, False), {"LP_NUM_THREADS": "2"},
                                      wall=True)
     gen = {w: _generation(args.samples, w) for w in (1, 2)}
@@ -229,22 +242,36 @@ def main() -> None:
     lines += [
         f"| moderngl/llvmpipe, 256x256, two 1-core processes side by side | 2 cores (wall) | "
         f"{1e3 / two_proc:.2f} | {two_proc:.0f} |",
+        f"| the same two processes, CPU time of each | 2 x 1 core | {two_cpu * 1e3:.2f} | "
+        f"2 x {1 / two_cpu:.0f} |",
         f"| moderngl/llvmpipe, 256x256, one process, `LP_NUM_THREADS=2` | 2 cores (wall) | "
         f"{wall_threads * 1e3:.2f} | {1 / wall_threads:.0f} |",
+        "",
+        "embreex is not a project dependency; for this comparison it was installed apart with",
+        "`pip install --target DIR embreex` (4.4.0.post1).",
         "",
         "`uhmr synth` with the default SynthConfig (1..16 views per sample, 160 px JPEG crops,",
         "quality 90), wall clock including body posing, pose sampling, JPEG encoding and writing:",
         "",
-        "| workers | samples / s | views / s | views / sample | bytes / sample | bytes / view |",
-        "|---|---|---|---|---|---|",
+        "| workers | samples / s (wall) | views / s (wall) | CPU s / sample | views / sample "
+        "| bytes / sample | bytes / view |",
+        "|---|---|---|---|---|---|---|",
     ]
     for w, g in gen.items():
         lines.append(f"| {w} | {g['samples_per_s']:.2f} | {g['views_per_s']:.1f} | "
-                     f"{g['views_per_sample']:.1f} | {g['bytes_per_sample']:.0f} | "
-                     f"{g['bytes_per_view']:.0f} |")
+                     f"{g['cpu_s_per_sample']:.3f} | {g['views_per_sample']:.1f} | "
+                     f"{g['bytes_per_sample']:.0f} | {g['bytes_per_view']:.0f} |")
+    lines += [
+        "",
+        "Wall-clock rates count what other users of the shared machine take: with the load",
+        "average above the core count, a second worker or process cannot find a free core.",
+        "CPU time per sample or image is the cost; on an idle machine k workers make about",
+        "k / (CPU s per sample) samples per second (worker start-up, ~3 s each, aside).",
+    ]
     text = "\n".join(lines) + "\n"
     print(text)
-    print(json.dumps({"rows": rows, "two_processes": two_proc, "generation": gen}, default=str))
+    print(json.dumps({"rows": rows, "two_processes": [two_proc, two_cpu], "generation": gen},
+                     default=str))
     if args.out:
         args.out.write_text(text)
 
