@@ -13,7 +13,6 @@ camera, lighting and background.
 from collections.abc import Sequence
 from functools import lru_cache
 
-import cv2
 import numpy as np
 
 from model.config import AppearanceConfig
@@ -105,6 +104,8 @@ def random_background(rng: np.random.Generator, width: int, height: int) -> np.n
     Returns:
         (height, width, 3) uint8 RGB.
     """
+    import cv2
+
     kind = int(rng.integers(4))
     xx, yy = _grid(width, height)
     if kind == 0:  # smooth colour blobs: a coarse random grid, bicubically enlarged
@@ -150,6 +151,8 @@ def draw_shapes(
         image: (H, W, 3) uint8 RGB, modified and returned.
         size_range: shape extent as a fraction of the image's longer side, uniform range.
     """
+    import cv2
+
     height, width = image.shape[:2]
     side = max(width, height)
     for _ in range(count):
@@ -211,6 +214,8 @@ def photometric_jitter(
     Returns:
         (H, W, 3) uint8 RGB, a new array.
     """
+    import cv2
+
     j = config.color_jitter
     contrast = rng.uniform(1.0 - j, 1.0 + j)
     brightness = rng.uniform(-j, j) * 255.0

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 from safetensors.numpy import load as load_safetensors
@@ -145,6 +144,8 @@ class StoredSample:
 
 def decode_jpeg(data: bytes) -> np.ndarray:
     """JPEG bytes -> (H, W, 3) uint8 RGB."""
+    import cv2
+
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ShardError("a stored image is not a decodable JPEG")
@@ -252,6 +253,8 @@ class SyntheticMultiView(Dataset[MultiViewSample]):
 
     def load_views(self, index: int, views: list[int] | None) -> MultiViewSample:
         """Sample `index` with only `views` (in that order) decoded; None = all."""
+        import cv2
+
         stored = self.reader.load(index, views)
         a = stored.arrays
         crops = stored.crops

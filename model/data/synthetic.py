@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
@@ -97,6 +96,8 @@ def _forward(body: Any, betas: np.ndarray, body_pose: np.ndarray, global_orient:
 
 
 def _encode_jpeg(image: np.ndarray, quality: int) -> bytes:
+    import cv2
+
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
                            [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:

@@ -179,6 +179,7 @@ def test_renders_in_a_forked_worker_after_the_parent_rendered(renderer: Renderer
         assert result.get() == [expected]
 
 
-def test_importing_the_module_imports_no_gl() -> None:
-    code = "import sys, model.data.render; sys.exit('moderngl' in sys.modules)"
+def test_importing_the_data_modules_imports_no_gl_or_opencv() -> None:
+    code = ("import sys, model.data.render, model.data.synthetic, model.data.shards; "
+            "sys.exit(any(m in sys.modules for m in ('moderngl', 'cv2', 'trimesh')))")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
