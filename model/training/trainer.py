@@ -187,6 +187,10 @@ class Trainer:
                 if self.dist.is_main:
                     support.append_jsonl(self.out_dir, last)
                     bar.set_postfix(loss=f"{last['loss']:.4f}", mm=f"{last['mpjpe_mm']:.0f}")
+                    if not self.progress:
+                        logger.info("step %d/%d loss %.4f train-batch MPJPE %.0f mm, %.0f img/s",
+                                    self.step, self.tc.max_steps, last["loss"],
+                                    last["mpjpe_mm"], last["images_per_s"])
             if self.val_set is not None and (self.step % self.tc.val_every == 0
                                              or self.step == self.tc.max_steps):
                 self.validate()
