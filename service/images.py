@@ -10,6 +10,7 @@ import io
 import json
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,19 +37,40 @@ def sniff_format(data: bytes) -> str | None:
 
 @dataclass(frozen=True)
 class DecodedImage:
-    """A decoded view: (H, W, 3) uint8 RGB pixels with the EXIF orientation applied."""
+    """A decoded view with the EXIF orientation applied.
 
-    pixels: np.ndarray
+    ``pixels`` may be a reduced decode (JPEG DCT scaling, see `decode_image`); ``size`` is
+    always the full image's (W, H), the frame of boxes, cameras and keypoints.
+    """
+
+    pixels: np.ndarray  # (h, w, 3) uint8 RGB, h <= H and w <= W
     format: str
+    size: tuple[int, int]  # (W, H) of the full-resolution image, EXIF orientation applied
 
     @property
-    def size(self) -> tuple[int, int]:
-        """(W, H), pixels."""
-        return (int(self.pixels.shape[1]), int(self.pixels.shape[0]))
+    def reduced(self) -> bool:
+        return (int(self.pixels.shape[1]), int(self.pixels.shape[0])) != self.size
 
 
-def decode_image(data: bytes, field: str, max_pixels: int) -> DecodedImage:
+_SWAPS_AXES = (5, 6, 7, 8)  # EXIF orientations that turn the image by 90 degrees
+
+
+def decode_image(
+    data: bytes,
+    field: str,
+    max_pixels: int,
+    reduction: Callable[[tuple[int, int]], float] | None = None,
+) -> DecodedImage:
     """Validate and decode one uploaded image.
+
+    Args:
+        data: the file's bytes.
+        field: the form field, for error messages (``images[i]``).
+        max_pixels: cap on width x height, checked from the header before decoding.
+        reduction: given the full (W, H), the smallest scale the caller can use (0 < f <= 1);
+            a JPEG is then decoded at the smallest DCT scale (1/2, 1/4, 1/8) at or above it,
+            which is several times faster and smaller for large photos. PNG and WebP always
+            decode in full.
 
     Raises:
         ServiceError: 415 for anything that is not JPEG, PNG or WebP by its bytes; 413 above
@@ -67,6 +89,12 @@ def decode_image(data: bytes, field: str, max_pixels: int) -> DecodedImage:
                     raise ServiceError(
                         413, "image_too_large",
                         f"image is {w}x{h} = {w * h} pixels; the limit is {max_pixels}", field)
+                swap = im.getexif().get(0x0112, 1) in _SWAPS_AXES
+                full = (h, w) if swap else (w, h)
+                if fmt == "JPEG" and reduction is not None:
+                    f = min(1.0, max(float(reduction(full)), 1e-3))
+                    if f < 1.0:
+                        im.draft("RGB", (math.ceil(w * f), math.ceil(h * f)))
                 im.load()  # decode now: truncated data raises here
                 oriented = ImageOps.exif_transpose(im)
                 rgb = oriented.convert("RGB")
@@ -80,7 +108,7 @@ def decode_image(data: bytes, field: str, max_pixels: int) -> DecodedImage:
     pixels = np.asarray(rgb, dtype=np.uint8)
     if pixels.ndim != 3 or pixels.shape[2] != 3 or min(pixels.shape[:2]) < 1:
         raise ServiceError(400, "corrupt_image", "the image has no pixels", field)
-    return DecodedImage(np.ascontiguousarray(pixels), fmt)
+    return DecodedImage(np.ascontiguousarray(pixels), fmt, full)
 
 
 Box = tuple[float, float, float, float]

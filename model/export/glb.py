@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import numpy as np
 
-    from model.inference.predictor import Reconstruction
+    from model.inference.outputs import Reconstruction
 
 logger = logging.getLogger(__name__)
 

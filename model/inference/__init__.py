@@ -10,16 +10,18 @@ from model.inference.loading import (
     load_model,
     parse_network_config,
 )
+from model.inference.outputs import (
+    CameraEstimate,
+    Reconstruction,
+    ViewReconstruction,
+    reconstruction_to_dict,
+)
 from model.inference.predictor import (
     BOX_EXPAND,
-    CameraEstimate,
     InferenceError,
     Predictor,
     PreparedRequest,
     PreparedView,
-    Reconstruction,
-    ViewReconstruction,
-    reconstruction_to_dict,
 )
 
 __all__ = [

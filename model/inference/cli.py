@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from model.inference.predictor import Predictor, Reconstruction, ViewReconstruction
+from model.inference.outputs import Reconstruction, ViewReconstruction
+from model.inference.predictor import Predictor
 
 logger = logging.getLogger(__name__)
 

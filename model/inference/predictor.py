@@ -21,7 +21,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -36,16 +36,20 @@ from model.geometry.camera import (
     intrinsics_matrix,
     project_to_crop,
 )
-from model.geometry.rotation import matrix_to_axis_angle
 from model.inference.loading import LoadedModel, load_model
+from model.inference.outputs import (
+    Box,
+    BoxSource,
+    CameraEstimate,
+    Reconstruction,
+    ViewReconstruction,
+)
 
 if TYPE_CHECKING:
     from model.inference.detection import PersonDetector
 
 logger = logging.getLogger(__name__)
 
-BoxSource = Literal["given", "detected", "full_image"]
-Box = tuple[float, float, float, float]
 BOX_EXPAND = 1.2  # crop side = BOX_EXPAND * longer side of the person box (as training)
 
 
@@ -91,55 +95,6 @@ class PreparedRequest:
         return len(self.views)
 
 
-@dataclass
-class CameraEstimate:
-    """One camera model of one view; OpenCV axes, metres and pixels."""
-
-    translation: np.ndarray  # (3,) cam_t: added to the body posed with the view's root orientation
-    intrinsics: np.ndarray  # (3, 3) K, pixels of the image it refers to
-    body_to_camera_translation: np.ndarray  # (3,) t in X_cam = R X_body + t
-
-
-@dataclass
-class ViewReconstruction:
-    """Per-view results. Shapes: J = 17 H36M joints."""
-
-    image_size: tuple[int, int]  # (W, H) pixels
-    box: Box  # person box used, full-image pixels
-    box_source: BoxSource
-    crop_box: Box  # the square crop box, full-image pixels (may leave the image)
-    global_orient: np.ndarray  # (3, 3) root orientation in this camera = body-to-camera rotation
-    weak_cam: np.ndarray  # (3,) (s, tx, ty) in normalised crop coordinates
-    crop_camera: CameraEstimate  # intrinsics in 256-pixel crop coordinates
-    crop_intrinsics_full_image: np.ndarray  # (3, 3) the crop camera's exact K in full-image px
-    full_image_camera: CameraEstimate  # CLIFF camera, intrinsics in full-image pixels
-    keypoints_2d: np.ndarray  # (J, 2) full-image pixels (crop camera, mapped exactly)
-    joints_3d: np.ndarray  # (J, 3) in the full-image camera's frame, metres
-
-
-@dataclass
-class Reconstruction:
-    """One person from V views: shared body, per-view cameras. M vertices, F faces."""
-
-    betas: np.ndarray  # (10,)
-    body_pose: np.ndarray  # (23, 3, 3) rotation matrices, parent-relative
-    vertices: np.ndarray  # (M, 3) body frame (global_orient = I), metres
-    faces: np.ndarray  # (F, 3) int64
-    joints_3d: np.ndarray  # (17, 3) H36M joints in the body frame, metres
-    root_joint: np.ndarray  # (3,) SMPL joint 0 (pelvis) in the body frame, metres
-    views: list[ViewReconstruction]
-
-    @property
-    def body_pose_aa(self) -> np.ndarray:
-        """(23, 3) axis-angle, radians."""
-        aa: np.ndarray = matrix_to_axis_angle(torch.from_numpy(self.body_pose)).numpy()
-        return aa
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready parameters (no mesh); the layout of the service's response."""
-        return reconstruction_to_dict(self)
-
-
 def _as_box(box: Sequence[float], where: str) -> Box:
     values = [float(v) for v in box]
     if len(values) != 4 or not all(np.isfinite(values)):
@@ -148,6 +103,13 @@ def _as_box(box: Sequence[float], where: str) -> Box:
     if not (x2 > x1 and y2 > y1):
         raise InferenceError(f"{where}: box {values} needs x2 > x1 and y2 > y1")
     return (x1, y1, x2, y2)
+
+
+def _box_to_full(box: Box, sx: float, sy: float, w: int, h: int) -> Box:
+    """A box in decoded-image pixels -> full-image pixels, clipped to the image."""
+    x1, y1, x2, y2 = box
+    return (max(0.0, (x1 + 0.5) / sx - 0.5), max(0.0, (y1 + 0.5) / sy - 0.5),
+            min(float(w), (x2 + 0.5) / sx - 0.5), min(float(h), (y2 + 0.5) / sy - 0.5))
 
 
 class Predictor:
@@ -199,14 +161,37 @@ class Predictor:
 
     # ---- preparation (CPU, thread-safe) -------------------------------------------------
 
+    def decode_scale(self, full_size: tuple[int, int], box: Sequence[float] | None) -> float:
+        """The smallest image scale (<= 1) a view can be decoded at without losing detail.
+
+        With a box: the crop (``BOX_EXPAND`` x its longer side) still spans the network's
+        input size. Without one: the detector's working resolution (``max_side``), or, with
+        no detector, the full-image crop at the input size.
+        """
+        w, h = full_size
+        if box is not None:
+            side = BOX_EXPAND * max(float(box[2]) - float(box[0]), float(box[3]) - float(box[1]))
+        elif self.detector is not None:
+            max_side = getattr(self.detector, "max_side", None)
+            return 1.0 if max_side is None else min(1.0, float(max_side) / max(w, h))
+        else:
+            side = BOX_EXPAND * max(w, h)
+        return min(1.0, self.input_size / max(side, 1.0))
+
     def prepare(
-        self, images: Sequence[np.ndarray], boxes: Sequence[Sequence[float] | None] | None = None
+        self,
+        images: Sequence[np.ndarray],
+        boxes: Sequence[Sequence[float] | None] | None = None,
+        full_sizes: Sequence[tuple[int, int]] | None = None,
     ) -> PreparedRequest:
         """Choose each view's box (given, detected or the full image) and crop it.
 
         Args:
-            images: V images, each (H, W, 3) uint8 RGB, EXIF orientation already applied.
-            boxes: None, or V entries each [x1, y1, x2, y2] in that image's pixels, or None.
+            images: V images, each (h, w, 3) uint8 RGB, EXIF orientation already applied.
+            boxes: None, or V entries each [x1, y1, x2, y2] in full-image pixels, or None.
+            full_sizes: per view the full image's (W, H) when `images` are reduced decodes
+                (e.g. JPEG DCT scaling, see `decode_scale`); None when they are full size.
+                Boxes, cameras and keypoints always refer to the full image.
 
         Returns:
             The prepared request.
@@ -215,11 +200,17 @@ class Predictor:
             raise InferenceError("a request needs at least one view")
         if boxes is not None and len(boxes) != len(images):
             raise InferenceError(f"got {len(boxes)} boxes for {len(images)} images")
+        if full_sizes is not None and len(full_sizes) != len(images):
+            raise InferenceError(f"got {len(full_sizes)} image sizes for {len(images)} images")
         views = []
         for i, image in enumerate(images):
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
                 raise InferenceError(f"view {i}: need (H, W, 3) uint8 RGB, got {image.shape}")
-            h, w = image.shape[:2]
+            h_img, w_img = image.shape[:2]
+            w, h = full_sizes[i] if full_sizes is not None else (w_img, h_img)
+            if w_img > w or h_img > h:
+                raise InferenceError(f"view {i}: image {w_img}x{h_img} is larger than {w}x{h}")
+            sx, sy = w_img / w, h_img / h  # decoded pixels per full-image pixel
             given = None if boxes is None else boxes[i]
             source: BoxSource
             if given is not None:
@@ -227,11 +218,21 @@ class Predictor:
             else:
                 found = self.detector(image) if self.detector is not None else None
                 if found is not None:
-                    box, source = _as_box(found, f"view {i} (detector)"), "detected"
+                    box = _box_to_full(_as_box(found, f"view {i} (detector)"), sx, sy, w, h)
+                    source = "detected"
                 else:
                     box, source = (0.0, 0.0, float(w), float(h)), "full_image"
             transform = square_box(box, self.input_size, expand=BOX_EXPAND)
-            crop = normalise_crop(crop_image(image, transform))
+            crop_transform = transform
+            if (sx, sy) != (1.0, 1.0):
+                # The same square in the decoded image's pixels (pixel centres scale about
+                # -0.5: a 2:1 DCT decode averages full pixels 2i and 2i+1 into pixel i).
+                cx, cy = transform.center
+                crop_transform = CropTransform(
+                    ((cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5),
+                    transform.size * (sx + sy) / 2.0, self.input_size,
+                )
+            crop = normalise_crop(crop_image(image, crop_transform))
             views.append(PreparedView(crop, transform, box, source, (w, h)))
         return PreparedRequest(tuple(views))
 
@@ -326,47 +327,3 @@ class Predictor:
         grey = np.full((self.input_size, self.input_size, 3), 127, dtype=np.uint8)
         box = (0.0, 0.0, float(self.input_size), float(self.input_size))
         self.run([self.prepare([grey] * v, [box] * v) for v in view_counts])
-
-
-def _rows(x: np.ndarray) -> list[Any]:
-    out: list[Any] = np.asarray(x, dtype=np.float64).tolist()
-    return out
-
-
-def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
-    """JSON-ready dict of a `Reconstruction` (everything but the mesh)."""
-    views = []
-    for v in rec.views:
-        views.append({
-            "image_size": list(v.image_size),
-            "box": list(v.box),
-            "box_source": v.box_source,
-            "crop_box": list(v.crop_box),
-            "global_orient_rotmat": _rows(v.global_orient),
-            "global_orient_aa": _rows(
-                matrix_to_axis_angle(torch.from_numpy(v.global_orient)).numpy()),
-            "weak_cam": _rows(v.weak_cam),
-            "body_to_camera_rotation": _rows(v.global_orient),
-            "crop_camera": {
-                "translation": _rows(v.crop_camera.translation),
-                "intrinsics": _rows(v.crop_camera.intrinsics),
-                "intrinsics_full_image": _rows(v.crop_intrinsics_full_image),
-                "body_to_camera_translation": _rows(v.crop_camera.body_to_camera_translation),
-            },
-            "full_image_camera": {
-                "translation": _rows(v.full_image_camera.translation),
-                "intrinsics": _rows(v.full_image_camera.intrinsics),
-                "body_to_camera_translation": _rows(
-                    v.full_image_camera.body_to_camera_translation),
-            },
-            "keypoints_2d": _rows(v.keypoints_2d),
-            "joints_3d": _rows(v.joints_3d),
-        })
-    return {
-        "betas": _rows(rec.betas),
-        "body_pose_aa": _rows(rec.body_pose_aa),
-        "body_pose_rotmat": _rows(rec.body_pose),
-        "joints_3d_body": _rows(rec.joints_3d),
-        "root_joint": _rows(rec.root_joint),
-        "views": views,
-    }

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse, Response
 
 from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded, QueueFull
 from service.errors import ServiceError
-from service.images import check_box, decode_image, parse_boxes
+from service.images import Box, check_box, decode_image, parse_boxes
 from service.schemas import ErrorResponse, ReconstructResponse
 from service.state import ServiceState, get_state, require_api_key
 
@@ -40,20 +40,31 @@ _ERRORS[200] = {
 
 
 def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None) -> "PreparedRequest":
-    """Decode, validate and crop on a worker thread (never on the event loop)."""
+    """Decode, validate and crop on a worker thread (never on the event loop).
+
+    Large JPEGs decode at a reduced DCT scale when the view's crop does not need every pixel
+    (`Predictor.decode_scale`); boxes and results stay in full-image pixels.
+    """
     from model.inference import InferenceError
 
     s = state.settings
+    predictor = state.predictor
+    assert predictor is not None
     boxes = parse_boxes(boxes_text, len(files), s.max_boxes_bytes)
-    images = []
+    images, sizes = [], []
     for i, data in enumerate(files):
-        decoded = decode_image(data, f"images[{i}]", s.max_image_pixels)
-        if boxes is not None and boxes[i] is not None:
-            check_box(boxes[i], decoded.size, f"boxes[{i}]")
+        box = None if boxes is None else boxes[i]
+
+        def scale(size: tuple[int, int], box: Box | None = box) -> float:
+            return predictor.decode_scale(size, box)
+
+        decoded = decode_image(data, f"images[{i}]", s.max_image_pixels, reduction=scale)
+        if box is not None:
+            check_box(box, decoded.size, f"boxes[{i}]")
         images.append(decoded.pixels)
-    assert state.predictor is not None
+        sizes.append(decoded.size)
     try:
-        return state.predictor.prepare(images, boxes)
+        return predictor.prepare(images, boxes, full_sizes=sizes)
     except InferenceError as e:
         raise ServiceError(422, "invalid_view", str(e), "images") from e
 

@@ -100,3 +100,30 @@ def test_numpy_normalisation_matches_the_crop_module_bit_for_bit() -> None:
 
     crop = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     assert torch.equal(normalise_crop(crop), normalise_image(crop))
+
+
+def test_reduced_decodes_crop_the_same_box(predictor: Predictor) -> None:
+    full = _images(1)[0]  # 160 x 200
+    half = np.asarray(Image.fromarray(full).reduce(2))  # 80 x 100, 2x2 box filter like DCT 1/2
+    box = [20.0, 30.0, 140.0, 190.0]
+    a = predictor.prepare([full], [box]).views[0]
+    b = predictor.prepare([half], [box], full_sizes=[(160, 200)]).views[0]
+    assert b.transform == a.transform and b.image_size == (160, 200) and b.box == a.box
+    # the 64-pixel crops agree up to resampling
+    assert (a.crop - b.crop).abs().mean() < 0.15
+
+
+def test_detections_in_a_reduced_decode_map_to_full_pixels(predictor: Predictor) -> None:
+    half = np.asarray(Image.fromarray(_images(1)[0]).reduce(2))  # 80 x 100
+    detecting = Predictor(predictor.loaded, detector=lambda image: (9.5, 19.5, 59.5, 89.5))
+    view = detecting.prepare([half], full_sizes=[(160, 200)]).views[0]
+    assert view.box_source == "detected"
+    assert view.box == (19.5, 39.5, 119.5, 179.5)  # (x + 0.5) / 0.5 - 0.5
+
+
+def test_decode_scale_keeps_the_crop_at_the_input_size(predictor: Predictor) -> None:
+    s = predictor.input_size
+    assert predictor.decode_scale((4000, 3000), [0, 0, 500, 1000]) == pytest.approx(
+        s / (1.2 * 1000))
+    assert predictor.decode_scale((100, 80), [0, 0, 20, 30]) == 1.0  # never upsample
+    assert predictor.decode_scale((4000, 3000), None) == pytest.approx(s / (1.2 * 4000))

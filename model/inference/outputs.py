@@ -1,0 +1,105 @@
+"""What a reconstruction returns: dataclasses of numpy arrays, and their JSON-ready form."""
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from model.geometry.rotation import matrix_to_axis_angle
+
+BoxSource = Literal["given", "detected", "full_image"]
+Box = tuple[float, float, float, float]
+
+
+@dataclass
+class CameraEstimate:
+    """One camera model of one view; OpenCV axes, metres and pixels."""
+
+    translation: np.ndarray  # (3,) cam_t: added to the body posed with the view's root orientation
+    intrinsics: np.ndarray  # (3, 3) K, pixels of the image it refers to
+    body_to_camera_translation: np.ndarray  # (3,) t in X_cam = R X_body + t
+
+
+@dataclass
+class ViewReconstruction:
+    """Per-view results. Shapes: J = 17 H36M joints."""
+
+    image_size: tuple[int, int]  # (W, H) pixels
+    box: Box  # person box used, full-image pixels
+    box_source: BoxSource
+    crop_box: Box  # the square crop box, full-image pixels (may leave the image)
+    global_orient: np.ndarray  # (3, 3) root orientation in this camera = body-to-camera rotation
+    weak_cam: np.ndarray  # (3,) (s, tx, ty) in normalised crop coordinates
+    crop_camera: CameraEstimate  # intrinsics in 256-pixel crop coordinates
+    crop_intrinsics_full_image: np.ndarray  # (3, 3) the crop camera's exact K in full-image px
+    full_image_camera: CameraEstimate  # CLIFF camera, intrinsics in full-image pixels
+    keypoints_2d: np.ndarray  # (J, 2) full-image pixels (crop camera, mapped exactly)
+    joints_3d: np.ndarray  # (J, 3) in the full-image camera's frame, metres
+
+
+@dataclass
+class Reconstruction:
+    """One person from V views: shared body, per-view cameras. M vertices, F faces."""
+
+    betas: np.ndarray  # (10,)
+    body_pose: np.ndarray  # (23, 3, 3) rotation matrices, parent-relative
+    vertices: np.ndarray  # (M, 3) body frame (global_orient = I), metres
+    faces: np.ndarray  # (F, 3) int64
+    joints_3d: np.ndarray  # (17, 3) H36M joints in the body frame, metres
+    root_joint: np.ndarray  # (3,) SMPL joint 0 (pelvis) in the body frame, metres
+    views: list[ViewReconstruction]
+
+    @property
+    def body_pose_aa(self) -> np.ndarray:
+        """(23, 3) axis-angle, radians."""
+        aa: np.ndarray = matrix_to_axis_angle(torch.from_numpy(self.body_pose)).numpy()
+        return aa
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready parameters (no mesh); the layout of the service's response."""
+        return reconstruction_to_dict(self)
+
+
+def _rows(x: np.ndarray) -> list[Any]:
+    out: list[Any] = np.asarray(x, dtype=np.float64).tolist()
+    return out
+
+
+def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
+    """JSON-ready dict of a `Reconstruction` (everything but the mesh)."""
+    views = []
+    for v in rec.views:
+        views.append({
+            "image_size": list(v.image_size),
+            "box": list(v.box),
+            "box_source": v.box_source,
+            "crop_box": list(v.crop_box),
+            "global_orient_rotmat": _rows(v.global_orient),
+            "global_orient_aa": _rows(
+                matrix_to_axis_angle(torch.from_numpy(v.global_orient)).numpy()),
+            "weak_cam": _rows(v.weak_cam),
+            "body_to_camera_rotation": _rows(v.global_orient),
+            "crop_camera": {
+                "translation": _rows(v.crop_camera.translation),
+                "intrinsics": _rows(v.crop_camera.intrinsics),
+                "intrinsics_full_image": _rows(v.crop_intrinsics_full_image),
+                "body_to_camera_translation": _rows(v.crop_camera.body_to_camera_translation),
+            },
+            "full_image_camera": {
+                "translation": _rows(v.full_image_camera.translation),
+                "intrinsics": _rows(v.full_image_camera.intrinsics),
+                "body_to_camera_translation": _rows(
+                    v.full_image_camera.body_to_camera_translation),
+            },
+            "keypoints_2d": _rows(v.keypoints_2d),
+            "joints_3d": _rows(v.joints_3d),
+        })
+    return {
+        "betas": _rows(rec.betas),
+        "body_pose_aa": _rows(rec.body_pose_aa),
+        "body_pose_rotmat": _rows(rec.body_pose),
+        "joints_3d_body": _rows(rec.joints_3d),
+        "root_joint": _rows(rec.root_joint),
+        "views": views,
+    }
