@@ -1,8 +1,9 @@
 """Dynamic batching across requests: one inference worker per process.
 
 Requests (each with its number of views) wait in one FIFO queue. The worker forms a batch
-from the head of the queue as soon as the queued views reach ``max_batch_views`` or the oldest
-request has waited ``max_delay_s``, whichever comes first. Requests are packed whole, never
+from the head of the queue as soon as the queued views reach ``max_batch_views``, the oldest
+request has waited ``max_delay_s``, or no other request is on its way (being received or
+decoded, see `Batcher.arriving`), whichever comes first. Requests are packed whole, never
 split; a request larger than the budget runs alone. The batch runs on a dedicated thread so
 the event loop stays free, and different view counts share one forward pass (the caller's
 ``run_batch`` pads them with a view mask).
@@ -17,7 +18,7 @@ import contextlib
 import logging
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Generic, Literal, TypeVar
@@ -92,6 +93,7 @@ class Batcher(Generic[P, R]):
     def __post_init__(self) -> None:
         self._queue: deque[_Job[P, R]] = deque()
         self._queued_views = 0
+        self._arriving = 0  # requests being received or decoded, see `arriving`
         self._wakeup = asyncio.Event()
         self._worker: asyncio.Task[None] | None = None
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uhmr-infer")
@@ -165,10 +167,25 @@ class Batcher(Generic[P, R]):
         self.metrics.queue_views.set(self._queued_views)
         self.metrics.queue_requests.set(len(self._queue))
 
+    @contextlib.contextmanager
+    def arriving(self) -> Iterator[None]:
+        """Mark a request that will be submitted soon (it is being received or decoded).
+
+        The worker waits for companions only while such requests exist: a lone request (one
+        client, or a quiet service) goes at once instead of waiting ``max_delay_s``.
+        """
+        self._arriving += 1
+        try:
+            yield
+        finally:
+            self._arriving -= 1
+            self._wakeup.set()
+
     async def _wait_for_companions(self) -> None:
-        """Return when the head of the queue should go: budget full or its delay passed."""
+        """Return when the head of the queue should go: budget full, its delay passed, or no
+        other request on its way."""
         oldest = self._queue[0]
-        while self._queued_views < self.max_batch_views:
+        while self._queued_views < self.max_batch_views and self._arriving > 0:
             remaining = oldest.enqueued + self.max_delay_s - time.monotonic()
             if remaining <= 0 or not self._queue or self._queue[0] is not oldest:
                 return

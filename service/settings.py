@@ -48,7 +48,8 @@ class Settings(BaseSettings):
         default=32, ge=1, description="views per forward pass; a larger request runs alone; "
                                       "1 turns batching off")
     max_batch_delay_ms: float = Field(
-        default=10.0, ge=0, description="how long the oldest queued request waits for company")
+        default=10.0, ge=0,
+        description="how long the oldest queued request waits for companions being decoded")
     max_queued_views: int = Field(
         default=256, ge=1, description="views waiting in the queue; beyond it 429 at once")
     request_timeout_s: float = Field(

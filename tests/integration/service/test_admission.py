@@ -2,6 +2,7 @@
 
 import asyncio
 import re
+import time
 from pathlib import Path
 
 import httpx
@@ -44,17 +45,39 @@ def test_overload_gets_429_with_retry_after(tiny_body: Path) -> None:
         assert httpx.get(url + "/ready").status_code == 200
 
 
-def test_deadline_in_the_queue_gets_504_and_is_not_computed(tiny_body: Path) -> None:
-    settings = tiny_settings(tiny_body, request_timeout_s=0.2, max_batch_delay_ms=2000.0,
-                             max_batch_views=64, detector=False)
+def test_deadline_in_the_queue_gets_504_and_is_not_computed(
+        tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = tiny_settings(tiny_body, request_timeout_s=0.6, max_batch_delay_ms=0.0,
+                             detector=False)
     with live_server(create_app(settings)) as url:
-        r = httpx.post(url + "/reconstruct", files=_files(1), timeout=30)
-        assert r.status_code == 504, r.text
-        assert r.json()["error"]["code"] == "deadline_exceeded"
-        assert "in the queue" in r.json()["error"]["message"]
+        predictor = running_apps[url].state.uhmr.predictor
+        real_run = predictor.run
+        batches: list[int] = []
+
+        def slow_run(requests: list[object]) -> object:
+            batches.append(len(requests))
+            time.sleep(1.5)  # hold the worker past both deadlines
+            return real_run(requests)
+
+        monkeypatch.setattr(predictor, "run", slow_run)
+
+        async def main() -> tuple[httpx.Response, httpx.Response]:
+            async with httpx.AsyncClient(base_url=url, timeout=30) as c:
+                first = asyncio.create_task(c.post("/reconstruct", files=_files(1)))
+                await asyncio.sleep(0.3)  # the first request is computing now
+                second = await c.post("/reconstruct", files=_files(1))
+                return await first, second
+
+        first, second = asyncio.run(main())
+        assert first.status_code == 504 and "during compute" in first.json()["error"]["message"]
+        assert second.status_code == 504, second.text
+        assert second.json()["error"]["code"] == "deadline_exceeded"
+        assert "in the queue" in second.json()["error"]["message"]
+        time.sleep(1.5)  # let the worker finish the slow batch and drop the expired request
+        assert batches == [1]  # the second request never reached a forward pass
         metrics = httpx.get(url + "/metrics").text
-        assert _metric(metrics, "uhmr_batch_views_count") == 0  # never reached a forward pass
-        assert _metric(metrics, 'uhmr_rejections_total{reason="deadline"}') == 1
+        assert _metric(metrics, "uhmr_batch_views_count") == 1
+        assert _metric(metrics, 'uhmr_rejections_total{reason="deadline"}') == 2
 
 
 def test_a_failing_batch_fails_its_requests_and_the_service_stays_ready(

@@ -154,3 +154,29 @@ def test_submit_before_start_is_refused() -> None:
             await b.submit("x", 1, 1)
 
     asyncio.run(main())
+
+
+def test_waits_for_companions_only_while_requests_are_arriving() -> None:
+    async def main() -> Recorder:
+        rec = Recorder()
+        b = _batcher(rec, max_delay_s=5.0)
+        b.start()
+        # Nobody else on the way: a lone request does not wait out the 5 s delay.
+        await asyncio.wait_for(b.submit("alone", 1, 10), timeout=2.0)
+        # Another request being decoded: the queued one waits for it and they share a pass.
+        async def late() -> tuple[str, object]:
+            with b.arriving():  # as the route does: decode, then submit without a pause
+                await asyncio.sleep(0.2)
+            return await b.submit("second", 1, 10)
+
+        second = asyncio.create_task(late())
+        await asyncio.sleep(0.05)
+        first = asyncio.create_task(b.submit("first", 1, 10))
+        await asyncio.sleep(0.1)
+        assert not first.done()
+        await asyncio.wait_for(asyncio.gather(first, second), timeout=2.0)
+        await b.stop()
+        return rec
+
+    rec = asyncio.run(main())
+    assert rec.batches == [["alone"], ["first", "second"]]
