@@ -7,7 +7,8 @@ number of views (1..8) of one synthetic person, rendered by `model.data.syntheti
 images, JPEG) with the person box given, so the server does not run the HOG detector.
 
     batching off: UHMR_MAX_BATCH_VIEWS=1, UHMR_MAX_BATCH_DELAY_MS=0 (one request per forward)
-    batching on:  UHMR_MAX_BATCH_VIEWS=32, UHMR_MAX_BATCH_DELAY_MS=10 (the defaults)
+    batching on:  UHMR_MAX_BATCH_VIEWS=32, UHMR_MAX_BATCH_DELAY_MS=10 (the defaults;
+                  --batch-views changes the first)
 
 Reported per (mode, clients): requests/s, views/s, p50/p95/p99 latency of successful
 requests, the 429 rate, and the mean formed batch (views and requests per forward pass, from
@@ -228,8 +229,11 @@ def main() -> int:
     parser.add_argument("--image-size", default="640x480")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", default="2")
+    parser.add_argument("--batch-views", type=int, default=32,
+                        help="UHMR_MAX_BATCH_VIEWS with batching on")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
     args = parser.parse_args()
+    MODES["on"]["UHMR_MAX_BATCH_VIEWS"] = str(args.batch_views)
     w, h = (int(v) for v in args.image_size.split("x"))
     pool, source = render_pool(args.samples, args.seed, (w, h))
     load_before = os.getloadavg()
@@ -266,6 +270,7 @@ def main() -> int:
         f"Model: {info['model']['weights']} weights, {info['model']['parameters']:,} parameters, "
         f"input {info['model']['input_size']} px; torch threads {args.torch_threads}.",
         f"Images: {source}; 1..8 views per request (seeded), boxes given, mesh=none.",
+        f"Batching on: UHMR_MAX_BATCH_VIEWS={args.batch_views}, UHMR_MAX_BATCH_DELAY_MS=10.",
         f"Each level: {args.warmup:.0f} s warm-up, then {args.duration:.0f} s measured; "
         "client and server share the machine.",
         f"Load average (1/5/15 min) before: {load_before[0]:.1f}/{load_before[1]:.1f}/"
