@@ -30,7 +30,7 @@ from model.geometry.camera import project_to_crop
 class _Body(Protocol):
     """What the losses need of a body model (`model.body.smpl.SMPL`)."""
 
-    def __call__(
+    def joints(
         self, betas: torch.Tensor, body_pose: torch.Tensor, global_orient: torch.Tensor
     ) -> "_BodyJoints": ...
 
@@ -98,7 +98,8 @@ def pose_views(
     """
     b, v = view_mask.shape
     idx = view_mask.nonzero(as_tuple=True)  # (N,), (N,) real view-instances
-    posed = body(betas[idx[0]], body_pose[idx[0]], global_orient[idx])
+    # joints only: skins just the vertices the regressors read (8x cheaper than the mesh)
+    posed = body.joints(betas[idx[0]], body_pose[idx[0]], global_orient[idx])
     joints = posed.h36m_joints  # (N, 17, 3)
     j = joints.shape[-2]
     joints2d = project_to_crop(joints, cam_t[idx])  # (N, 17, 2)

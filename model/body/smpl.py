@@ -42,6 +42,7 @@ NUM_POSE_FEATURES = 9 * NUM_BODY_JOINTS  # 207
 __all__ = [
     "DEFAULT_BODY_PATH",
     "SMPL",
+    "BodyJoints",
     "BodyModelError",
     "BodyOutput",
     "load_body_model",
@@ -54,6 +55,14 @@ class BodyOutput:
     """A posed body, in model coordinates (plus `transl` when given), metres."""
 
     vertices: torch.Tensor  # (B, M, 3)
+    joints: torch.Tensor  # (B, 24, 3) SMPL joints
+    h36m_joints: torch.Tensor  # (B, 17, 3) Human3.6M joints, pelvis first
+
+
+@dataclass(frozen=True)
+class BodyJoints:
+    """The joints of a posed body without its mesh (`SMPL.joints`), metres."""
+
     joints: torch.Tensor  # (B, 24, 3) SMPL joints
     h36m_joints: torch.Tensor  # (B, 17, 3) Human3.6M joints, pelvis first
 
@@ -197,14 +206,7 @@ class SMPL(nn.Module):
         Returns:
             `BodyOutput`: vertices (B, M, 3), joints (B, 24, 3), h36m_joints (B, 17, 3).
         """
-        batch = betas.shape[0]
-        if betas.shape != (batch, self.num_betas):
-            raise ValueError(f"betas: expected (B, {self.num_betas}), got {tuple(betas.shape)}")
-        if body_pose.shape != (batch, NUM_BODY_JOINTS, 3, 3):
-            raise ValueError(f"body_pose: expected (B, 23, 3, 3), got {tuple(body_pose.shape)}")
-        if global_orient.shape != (batch, 3, 3):
-            raise ValueError(f"global_orient: expected (B, 3, 3), got {tuple(global_orient.shape)}")
-        rotmats = torch.cat([global_orient[:, None], body_pose], dim=1)  # (B, 24, 3, 3)
+        rotmats = self._rotmats(betas, body_pose, global_orient)  # (B, 24, 3, 3)
         out = lbs(
             betas, rotmats, self.v_template, self.shapedirs, self.posedirs,
             self.J_regressor, self.parents, self.lbs_weights,
@@ -216,6 +218,57 @@ class SMPL(nn.Module):
             joints = joints + transl[:, None]
             h36m_joints = h36m_joints + transl[:, None]
         return BodyOutput(vertices=vertices, joints=joints, h36m_joints=h36m_joints)
+
+    def joints(
+        self,
+        betas: torch.Tensor,
+        body_pose: torch.Tensor,
+        global_orient: torch.Tensor,
+        transl: torch.Tensor | None = None,
+    ) -> BodyJoints:
+        """The joints of `forward` without the mesh, for losses and metrics.
+
+        Joints are linear in the skinned vertices, so skinning only the vertices that
+        ``J_regressor`` or ``h36m_regressor`` read gives the same joints as `forward` (up to
+        float rounding) at a fraction of the cost: about 2.6k of the default body's 13k
+        vertices.
+
+        Args: as `forward`.
+
+        Returns:
+            `BodyJoints`: joints (B, 24, 3), h36m_joints (B, 17, 3).
+        """
+        rotmats = self._rotmats(betas, body_pose, global_orient)  # (B, 24, 3, 3)
+        support = self._joint_support()  # (U,)
+        posedirs = None if self.posedirs is None else self.posedirs[support]
+        out = lbs(
+            betas, rotmats, self.v_template[support], self.shapedirs[support], posedirs,
+            self.J_regressor[:, support], self.parents, self.lbs_weights[support],
+        )  # fmt: skip
+        joints = out.joints
+        h36m_joints = vertices_to_joints(self.h36m_regressor[:, support], out.vertices)
+        if transl is not None:
+            joints = joints + transl[:, None]
+            h36m_joints = h36m_joints + transl[:, None]
+        return BodyJoints(joints=joints, h36m_joints=h36m_joints)
+
+    def _joint_support(self) -> torch.Tensor:
+        """(U,) int64 indices of the vertices any joint regressor reads."""
+        used = (self.J_regressor != 0).any(dim=0) | (self.h36m_regressor != 0).any(dim=0)
+        return used.nonzero(as_tuple=True)[0]
+
+    def _rotmats(
+        self, betas: torch.Tensor, body_pose: torch.Tensor, global_orient: torch.Tensor
+    ) -> torch.Tensor:
+        """Check the input shapes; (B, 24, 3, 3) root + body rotations."""
+        batch = betas.shape[0]
+        if betas.shape != (batch, self.num_betas):
+            raise ValueError(f"betas: expected (B, {self.num_betas}), got {tuple(betas.shape)}")
+        if body_pose.shape != (batch, NUM_BODY_JOINTS, 3, 3):
+            raise ValueError(f"body_pose: expected (B, 23, 3, 3), got {tuple(body_pose.shape)}")
+        if global_orient.shape != (batch, 3, 3):
+            raise ValueError(f"global_orient: expected (B, 3, 3), got {tuple(global_orient.shape)}")
+        return torch.cat([global_orient[:, None], body_pose], dim=1)
 
     @classmethod
     def from_arrays(

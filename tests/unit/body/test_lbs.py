@@ -190,3 +190,27 @@ def test_lbs_without_pose_correctives_ignores_posedirs(body_arrays) -> None:
     out = lbs(torch.zeros(2, 10), rot, model.v_template, model.shapedirs, None,
               model.J_regressor, model.parents, model.lbs_weights)  # fmt: skip
     assert_close(out.vertices, model(torch.zeros(2, 10), rot[:, 1:], rot[:, 0]).vertices)
+
+
+def test_joints_only_path_equals_the_full_forward() -> None:
+    body = load_default_body().double()
+    support = body._joint_support()
+    assert 0 < support.numel() < body.num_vertices // 2  # the point of the shortcut
+    betas = torch.randn(3, 10, dtype=torch.float64)
+    pose = axis_angle_to_matrix(0.4 * torch.randn(3, 23, 3, dtype=torch.float64))
+    root = axis_angle_to_matrix(torch.randn(3, 3, dtype=torch.float64))
+    transl = torch.randn(3, 3, dtype=torch.float64)
+    full = body(betas, pose, root, transl)
+    fast = body.joints(betas, pose, root, transl)
+    assert_close(fast.joints, full.joints)
+    assert_close(fast.h36m_joints, full.h36m_joints)
+
+
+def test_joints_only_path_with_pose_correctives(body_arrays) -> None:
+    # a sparse regressor leaves vertices out of the support; posedirs must be sliced with it
+    body_arrays["J_regressor"][:, :20] = 0.0
+    model = SMPL.from_arrays(body_arrays, "random").double()
+    pose = axis_angle_to_matrix(0.5 * torch.randn(2, 23, 3, dtype=torch.float64))
+    root = axis_angle_to_matrix(torch.randn(2, 3, dtype=torch.float64))
+    betas = torch.randn(2, 10, dtype=torch.float64)
+    assert_close(model.joints(betas, pose, root).h36m_joints, model(betas, pose, root).h36m_joints)

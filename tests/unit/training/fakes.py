@@ -29,6 +29,11 @@ class FakeBody(torch.nn.Module):
             joints = joints + transl[:, None]
         return FakeBodyOutput(h36m_joints=joints)
 
+    def joints(self, betas: torch.Tensor, body_pose: torch.Tensor, global_orient: torch.Tensor,
+               transl: torch.Tensor | None = None) -> FakeBodyOutput:
+        """The joints-only path of `model.body.smpl.SMPL` (here the same as `forward`)."""
+        return self(betas, body_pose, global_orient, transl)
+
 
 @dataclass
 class FakeOutput:
