@@ -229,7 +229,7 @@ class RealDataConfig:
     annot_file: str = ""  # annotation pickle in <source>/annot/; "" = the official name
 
 
-# --- Synthetic data (owner: model/data/render.py, appearance.py, poses.py, rig.py, synthetic.py) ---
+# --- Synthetic data (owner: model/data: render, appearance, poses, rig, synthetic) ---
 # `uhmr synth` saves the whole SynthConfig in each dataset's manifest.json.
 
 
