@@ -36,7 +36,8 @@ class _Body(Protocol):
 
 
 class _BodyJoints(Protocol):
-    h36m_joints: torch.Tensor  # (N, 17, 3)
+    @property
+    def h36m_joints(self) -> torch.Tensor: ...  # (N, 17, 3)
 
 
 class _Prediction(Protocol):

@@ -15,7 +15,7 @@ import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -27,6 +27,9 @@ from model.data.collate import collate_multiview
 from model.evaluation.metrics import MetricAccumulator
 from model.losses import pose_views
 from model.training.sampling import MultiViewDataset, ViewPlan, load_views, view_counts_of
+
+if TYPE_CHECKING:
+    from model.body.smpl import SMPL
 
 logger = logging.getLogger(__name__)
 
@@ -48,7 +51,7 @@ def eval_plans(view_counts: Sequence[int], n: int, seed: int) -> list[ViewPlan]:
 @torch.inference_mode()
 def evaluate_views(
     model: nn.Module,
-    body: nn.Module,
+    body: "SMPL",
     dataset: MultiViewDataset,
     views: Sequence[int],
     config: EvalConfig,

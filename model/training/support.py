@@ -21,6 +21,7 @@ from model.training.prior import MocapPrior, PosePrior, synthetic_prior
 from model.training.sampling import MultiViewDataset, load_views
 
 if TYPE_CHECKING:
+    from model.body.smpl import SMPL
     from model.networks.uhmr import UHMR
 
 logger = logging.getLogger(__name__)
@@ -36,14 +37,14 @@ def build_model(config: UHMRConfig) -> nn.Module:
     return UHMR(config)
 
 
-def build_body(path: str) -> nn.Module:
+def build_body(path: str) -> "SMPL":
     """The body model at `path`, or the embedded default body for ""."""
     from model.body.smpl import load_body_model
 
     return load_body_model(path or None)
 
 
-def build_prior(mocap_path: str, body: nn.Module, seed: int) -> PosePrior:
+def build_prior(mocap_path: str, body: "SMPL", seed: int) -> PosePrior:
     """`MocapPrior` from the file, or a pool from the synthetic pose prior for ""."""
     if mocap_path:
         return MocapPrior.from_file(mocap_path)
@@ -196,7 +197,7 @@ class LogMeter:
                 "images_per_s": images / seconds, "train_time_s": train_time_s}
 
 
-def validate(model: nn.Module, body: nn.Module, dataset: MultiViewDataset,
+def validate(model: nn.Module, body: "SMPL", dataset: MultiViewDataset,
              config: TrainConfig, device: torch.device) -> dict[str, float]:
     """MPJPE etc. for each of ``config.val_views``; ``score_mpjpe_mm`` is their mean MPJPE."""
     from model.evaluation.evaluate import evaluate_views

@@ -18,7 +18,7 @@ import logging
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -47,6 +47,9 @@ from model.training.sampling import (
     view_counts_of,
 )
 from model.training.state import STATE_FILE, capture_rng, load_state, restore_rng, save_state
+
+if TYPE_CHECKING:
+    from model.body.smpl import SMPL
 
 logger = logging.getLogger(__name__)
 
@@ -93,7 +96,7 @@ class Trainer:
         val_set: MultiViewDataset | None = None,
         *,
         model: nn.Module | None = None,
-        body: nn.Module | None = None,
+        body: "SMPL | None" = None,
         prior: PosePrior | None = None,
         dist: DistInfo | None = None,
         resume: bool = False,
