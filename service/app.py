@@ -11,6 +11,7 @@ import os
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
+from typing import Any
 
 # OpenCV reads its decoder caps once, at import; images are decoded by Pillow, but keep cv2's
 # own cap far below its default of 2^30 pixels in case anything hands it a file.
@@ -52,6 +53,28 @@ class RequestCounter:
             await send(message)
 
         await self.app(scope, receive, counting_send)
+
+
+class ArrivalTracker:
+    """Marks each POST /reconstruct as arriving from its first byte until it is queued.
+
+    The batcher waits for companions only while requests are arriving (`Batcher.arriving`);
+    marking them here, before the multipart body is received and parsed, lets concurrent
+    requests find each other. The route hands the mark (``request.state.arrival``) to
+    `Batcher.submit`; a request that fails earlier drops it when it leaves.
+    """
+
+    def __init__(self, app: ASGIApp, batcher: Batcher[Any, Any]) -> None:
+        self.app = app
+        self.batcher = batcher
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != "/reconstruct":
+            await self.app(scope, receive, send)
+            return
+        with self.batcher.arriving() as arrival:
+            scope.setdefault("state", {})["arrival"] = arrival
+            await self.app(scope, receive, send)
 
 
 def _load(state: ServiceState) -> None:
@@ -149,4 +172,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes,
                        paths=("/reconstruct",))
     app.add_middleware(RequestCounter, metrics=metrics)
+    app.add_middleware(ArrivalTracker, batcher=state.batcher)
     return app

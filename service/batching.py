@@ -72,6 +72,21 @@ class _Job(Generic[P, R]):
     state: Literal["queued", "running", "done"] = "queued"
 
 
+class Arrival:
+    """One request on its way to the queue (`Batcher.arriving`); `close` is idempotent."""
+
+    def __init__(self, batcher: "Batcher[Any, Any]") -> None:
+        self._batcher = batcher
+        self._open = True
+        batcher._arriving += 1
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self._batcher._arriving -= 1
+            self._batcher._wakeup.set()
+
+
 @dataclass
 class Batcher(Generic[P, R]):
     """Packs queued requests into batches for ``run_batch(payloads) -> results`` (same order).
@@ -125,8 +140,13 @@ class Batcher(Generic[P, R]):
         self._update_gauges()
         self._executor.shutdown(wait=True)
 
-    async def submit(self, payload: P, views: int, timeout_s: float) -> tuple[R, BatchInfo]:
+    async def submit(
+        self, payload: P, views: int, timeout_s: float, arrival: "Arrival | None" = None
+    ) -> tuple[R, BatchInfo]:
         """Queue one request and wait for its result.
+
+        `arrival`, the request's mark from `arriving`, ends once the request is queued, in
+        the same step, so the worker never sees it as neither arriving nor queued.
 
         Raises:
             QueueFull, DeadlineExceeded, BatchFailed, BatcherClosed.
@@ -144,6 +164,8 @@ class Batcher(Generic[P, R]):
         self._queue.append(job)
         self._queued_views += views
         self._update_gauges()
+        if arrival is not None:
+            arrival.close()
         self._wakeup.set()
         try:
             return await asyncio.wait_for(asyncio.shield(job.future), timeout=timeout_s)
@@ -168,18 +190,18 @@ class Batcher(Generic[P, R]):
         self.metrics.queue_requests.set(len(self._queue))
 
     @contextlib.contextmanager
-    def arriving(self) -> Iterator[None]:
-        """Mark a request that will be submitted soon (it is being received or decoded).
+    def arriving(self) -> Iterator["Arrival"]:
+        """Mark a request that will be submitted soon (its body is being received or decoded).
 
         The worker waits for companions only while such requests exist: a lone request (one
-        client, or a quiet service) goes at once instead of waiting ``max_delay_s``.
+        client, or a quiet service) goes at once instead of waiting ``max_delay_s``. The mark
+        ends when the request is handed to `submit` (pass the `Arrival`) or the block exits.
         """
-        self._arriving += 1
+        arrival = Arrival(self)
         try:
-            yield
+            yield arrival
         finally:
-            self._arriving -= 1
-            self._wakeup.set()
+            arrival.close()
 
     async def _wait_for_companions(self) -> None:
         """Return when the head of the queue should go: budget full, its delay passed, or no

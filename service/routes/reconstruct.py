@@ -114,27 +114,27 @@ async def reconstruct(
     if len(images) > s.max_views:
         raise ServiceError(422, "too_many_views",
                            f"got {len(images)} images; the limit is {s.max_views}", "images")
-    with state.batcher.arriving():  # companions of queued requests are on their way
-        files = []
-        for i, upload in enumerate(images):
-            if upload.size is not None and upload.size > s.max_file_bytes:
-                raise ServiceError(413, "file_too_large",
-                                   f"file is {upload.size} bytes; the limit is {s.max_file_bytes}",
-                                   f"images[{i}]")
-            data = await upload.read(s.max_file_bytes + 1)
-            if len(data) > s.max_file_bytes:
-                raise ServiceError(413, "file_too_large",
-                                   f"file is over the limit of {s.max_file_bytes} bytes",
-                                   f"images[{i}]")
-            if not data:
-                raise ServiceError(400, "empty_file", "the file is empty", f"images[{i}]")
-            files.append(data)
+    files = []
+    for i, upload in enumerate(images):
+        if upload.size is not None and upload.size > s.max_file_bytes:
+            raise ServiceError(413, "file_too_large",
+                               f"file is {upload.size} bytes; the limit is {s.max_file_bytes}",
+                               f"images[{i}]")
+        data = await upload.read(s.max_file_bytes + 1)
+        if len(data) > s.max_file_bytes:
+            raise ServiceError(413, "file_too_large",
+                               f"file is over the limit of {s.max_file_bytes} bytes",
+                               f"images[{i}]")
+        if not data:
+            raise ServiceError(400, "empty_file", "the file is empty", f"images[{i}]")
+        files.append(data)
 
-        loop = asyncio.get_running_loop()
-        prepared = await loop.run_in_executor(state.prepare_pool, _prepare, state, files, boxes)
+    loop = asyncio.get_running_loop()
+    prepared = await loop.run_in_executor(state.prepare_pool, _prepare, state, files, boxes)
     remaining = s.request_timeout_s - (time.monotonic() - start)
     try:
-        rec, info = await state.batcher.submit(prepared, len(files), max(remaining, 1e-3))
+        rec, info = await state.batcher.submit(prepared, len(files), max(remaining, 1e-3),
+                                               arrival=getattr(request.state, "arrival", None))
     except QueueFull as e:
         raise ServiceError(429, "queue_full", f"the service is busy ({e}); retry later",
                            headers={"Retry-After": str(s.retry_after_s)}) from e

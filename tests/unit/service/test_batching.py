@@ -180,3 +180,23 @@ def test_waits_for_companions_only_while_requests_are_arriving() -> None:
 
     rec = asyncio.run(main())
     assert rec.batches == [["alone"], ["first", "second"]]
+
+
+def test_an_arrival_handed_to_submit_ends_when_the_request_is_queued() -> None:
+    async def main() -> Recorder:
+        rec = Recorder()
+        b = _batcher(rec, max_delay_s=5.0)
+        b.start()
+        # Two requests announced at once (as the middleware does at their first byte): the
+        # first queued waits for the second, and neither waits out the 5 s delay.
+        with b.arriving() as a1, b.arriving() as a2:
+            first = asyncio.create_task(b.submit("first", 1, 10, arrival=a1))
+            await asyncio.sleep(0.2)
+            assert not first.done()  # waiting: a2 is still on its way
+            second = asyncio.create_task(b.submit("second", 1, 10, arrival=a2))
+            await asyncio.wait_for(asyncio.gather(first, second), timeout=2.0)
+            a1.close()  # closing again is harmless
+        await b.stop()
+        return rec
+
+    assert asyncio.run(main()).batches == [["first", "second"]]
