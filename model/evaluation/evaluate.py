@@ -123,6 +123,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-samples", type=int, default=None, help="first N samples only")
     parser.add_argument("--body-model", default="", help="SMPL file; default: embedded body")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch intra-op threads (0 = torch's default)")
     parser.add_argument("--title", default="", help="heading of the report and the plot")
     parser.add_argument("--no-progress", action="store_true")
 
@@ -153,6 +155,8 @@ def _run(args: argparse.Namespace) -> int:
     from model.training.support import build_body, load_model, open_dataset
 
     config = _eval_config(args)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.device == "cuda" or (
         args.device == "auto" and torch.cuda.is_available()) else "cpu")
     model, meta = load_model(args.checkpoint, args.official)
