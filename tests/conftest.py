@@ -1,6 +1,7 @@
 """Shared test setup: seeded, CPU, one thread (keeps timings stable on 2-core CI)."""
 
 import random
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +10,16 @@ import torch
 
 FIXTURES = Path(__file__).parent / "fixtures"
 
-# One intra-op thread: two OpenMP threads spin against each other on a loaded 2-core box.
-torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """One intra-op thread per test (restored after): on a loaded 2-core machine two OpenMP
+    threads spin-wait against each other and a 0.5 s test takes 10 s."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
 
 
 @pytest.fixture(autouse=True)

@@ -9,14 +9,13 @@ replays exactly the batches an uninterrupted run would have seen, for any number
 """
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset, Sampler
 
-from model.data.collate import MultiViewSample
+from model.data.collate import MultiViewSample, select_views
 
 _PERM, _VIEWS = 0, 1  # stream ids of the seed sequences
 
@@ -103,19 +102,6 @@ class StepBatchSampler(Sampler[list[ViewPlan]]):
     def __iter__(self) -> Iterator[list[ViewPlan]]:
         for step in range(self.start_step, self.stop_step):
             yield self.planner.plan(step)[self.rank::self.world_size]
-
-
-_PER_VIEW = ("images", "boxes", "crop_matrix", "image_size", "gt_global_orient", "gt_joints3d",
-             "gt_joints2d", "joints_vis")
-
-
-def select_views(sample: MultiViewSample, views: Sequence[int]) -> MultiViewSample:
-    """The sample restricted to `views`, in that order."""
-    idx = torch.as_tensor(list(views), dtype=torch.long)
-    values = {f.name: getattr(sample, f.name) for f in fields(sample)}
-    for name in _PER_VIEW:
-        values[name] = values[name].index_select(0, idx)
-    return MultiViewSample(**values)
 
 
 def load_views(dataset: MultiViewDataset, index: int, views: Sequence[int]) -> MultiViewSample:
