@@ -1,13 +1,11 @@
 # The shipped demo model (model/assets/uhmr_demo.safetensors): U-HMR trained from scratch on
-# the project's synthetic renders, on a shared 2-core CPU, in under two hours.
-# Data (rendered first; see README "Training and evaluation"):
-#   uhmr synth --out data/synth/train_a --num-samples 2000 --views 8 8 --seed 1 --crop-size 128
-#   uhmr synth --out data/synth/train_b --num-samples 6000 --views 8 8 --seed 11 --crop-size 128
-#   uhmr synth --out data/synth/val     --num-samples 200  --views 8 8 --seed 2  --crop-size 128
-# Training:
-#   nohup nice uhmr train --config configs/demo.yaml --out runs/demo --threads 1 &
+# the project's synthetic renders, on a shared 2-core CPU (53 min here). README, section
+# "Training and evaluation", has the results. Data (lighter clutter: configs/synth_demo.json):
+#   uhmr synth --config configs/synth_demo.json --out data/synth/easy_train --num-samples 6000 --views 8 8 --seed 21
+#   uhmr synth --config configs/synth_demo.json --out data/synth/easy_val --num-samples 200 --views 8 8 --seed 22
+# Training (add --resume to continue after an interruption):
+#   nohup nice uhmr train --config configs/demo.yaml --out runs/demo_easy --threads 1 --no-progress &
 #   (one intra-op thread: on the loaded 2-core machine two threads spin and run 3-4x slower)
-#   (add --resume to continue after an interruption)
 model:
   image_size: 64  # 64 px crops: ~4x cheaper than 128 on the CPU, still shows the part colours
   backbone: {kind: resnet, resnet: {depth: 18, width: 32}}  # half-width ResNet-18
@@ -22,19 +20,19 @@ loss:  # U-HMR's mean reductions; the keypoint weights are the paper's; no adver
   betas: 0.005  # paper 0.0005
   adversarial: 0.0
 train:
-  train_data: data/synth/train_a,data/synth/train_b
-  val_data: data/synth/val
-  lr: 2.0e-3  # from scratch: 200x the paper's fine-tuning lr (1e-5); pilots: 2e-3 > 1e-3
+  train_data: data/synth/easy_train
+  val_data: data/synth/easy_val
+  lr: 1.0e-3  # from scratch: 100x the paper's fine-tuning lr (1e-5)
   weight_decay: 1.0e-4
-  warmup_steps: 200
+  warmup_steps: 300
   schedule: cosine
-  batch_size: 16
+  batch_size: 8  # small batches: more updates per image on a CPU
   min_views: 1
   max_views: 8
-  max_steps: 4000
+  max_steps: 10000
   log_every: 20
-  checkpoint_every: 100
-  val_every: 250
+  checkpoint_every: 200
+  val_every: 1000
   val_views: [1, 4]
   val_samples: 150
   seed: 0

@@ -8,6 +8,10 @@ a fixed random order of its views (seeded by ``EvalConfig.seed`` and the sample 
 n-view subsets are nested: the 4-view input contains the 2-view input. Every view-instance is
 scored against its own camera's ground truth (reference §7). Writes ``metrics.json``,
 ``report.md`` (one Markdown table per dataset) and ``views.png`` (error vs number of views).
+
+``--oracle root`` replaces each view's predicted root orientation by the ground truth, and
+``--oracle body`` the shared body pose and shape: a diagnostic that splits the error between
+the per-view camera head (CPE) and the fused body (AVF). Oracle reports are not results.
 """
 
 import argparse
@@ -34,6 +38,9 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 
+ORACLES = ("root", "body")
+
+
 class EvaluationError(ValueError):
     """Nothing to evaluate, or bad arguments; the message says what to change."""
 
@@ -58,6 +65,7 @@ def evaluate_views(
     device: torch.device | str = "cpu",
     progress: bool = True,
     desc: str = "eval",
+    oracle: str = "",
 ) -> dict[int, dict[str, float]]:
     """Metrics per view count.
 
@@ -70,11 +78,16 @@ def evaluate_views(
         device: where to run.
         progress: show a tqdm bar.
         desc: the bar's label.
+        oracle: "" (the prediction), "root" (ground-truth root orientation per view) or
+            "body" (ground-truth body pose and betas); samples without SMPL ground truth keep
+            the prediction.
 
     Returns:
         ``{n: {"mpjpe_mm", "pa_mpjpe_mm", "pck", "auc", "instances", "samples"}}`` for every
         n that at least one sample can provide.
     """
+    if oracle and oracle not in ORACLES:
+        raise EvaluationError(f"oracle must be one of {ORACLES}, got {oracle!r}")
     counts = view_counts_of(dataset)
     if config.max_samples:
         counts = counts[: config.max_samples]
@@ -96,8 +109,15 @@ def evaluate_views(
                 batch = collate_multiview(
                     [load_views(dataset, p.index, p.views) for p in chunk]).to(device)
                 out = model(batch.images, batch.view_mask)
-                joints = pose_views(body, out.body_pose, out.betas, out.global_orient,
-                                    out.cam_t, batch.view_mask)
+                body_pose, betas, orient = out.body_pose, out.betas, out.global_orient
+                has = batch.has_smpl  # (B,)
+                if oracle == "root":
+                    orient = torch.where(has[:, None, None, None], batch.gt_global_orient, orient)
+                elif oracle == "body":
+                    body_pose = torch.where(has[:, None, None, None], batch.gt_body_pose,
+                                            body_pose)
+                    betas = torch.where(has[:, None], batch.gt_betas, betas)
+                joints = pose_views(body, body_pose, betas, orient, out.cam_t, batch.view_mask)
                 keep = batch.view_mask & batch.has_joints3d[:, None]  # (B, V)
                 acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
                            batch.joints_vis[keep])
@@ -126,6 +146,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads (0 = torch's default)")
     parser.add_argument("--title", default="", help="heading of the report and the plot")
+    parser.add_argument("--oracle", choices=ORACLES, default="",
+                        help="diagnostic: substitute the ground-truth root orientation or body")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -170,17 +192,21 @@ def _run(args: argparse.Namespace) -> int:
         paths[name] = path
         dataset = open_dataset(path, model.config.image_size)
         results[name] = evaluate_views(model, body, dataset, config.views, config,
-                                       device, progress=not args.no_progress, desc=name)
+                                       device, progress=not args.no_progress, desc=name,
+                                       oracle=args.oracle)
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {
         "checkpoint": str(args.checkpoint),
         "eval_config": to_dict(config),
+        "oracle": args.oracle,
         "data": paths,
         "results": {k: {str(n): m for n, m in v.items()} for k, v in results.items()},
         "checkpoint_metadata": meta,
     }
     (args.out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
     title = args.title or f"U-HMR evaluation of {args.checkpoint.name}"
+    if args.oracle:
+        title += f" (diagnostic: ground-truth {args.oracle} substituted)"
     report = markdown_report(results, title)
     (args.out / "report.md").write_text(report)
     plot_views(results, args.out / "views.png", title)

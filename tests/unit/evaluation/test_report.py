@@ -1,9 +1,14 @@
+from dataclasses import replace
 from pathlib import Path
 
+import pytest
+import torch
+
 from model.config import EvalConfig
-from model.evaluation.evaluate import eval_plans, evaluate_views
+from model.evaluation.evaluate import EvaluationError, eval_plans, evaluate_views
 from model.evaluation.report import markdown_report, plot_views
-from model.networks.uhmr import UHMR
+from model.geometry.rotation import axis_angle_to_matrix
+from model.networks.uhmr import UHMR, UHMROutput
 from tests.unit.training.fakes import FakeBody, RandomMultiView, tiny_experiment
 
 
@@ -39,3 +44,50 @@ def test_markdown_and_plot(tmp_path: Path) -> None:
     assert "| 4 | 60.0 | 50.0 | 80.0 | 40.0 | 10 | -40% |" in text
     plot_views(results, tmp_path / "views.png", "demo")
     assert (tmp_path / "views.png").read_bytes()[:4] == b"\x89PNG"
+
+
+class _RestBodyData(torch.utils.data.Dataset):
+    """`RandomMultiView` samples re-labelled with the rest body (identity pose, zero betas)."""
+
+    def __init__(self) -> None:
+        self.inner = RandomMultiView(n=5, max_views=3)
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def num_views(self, index: int) -> int:
+        return self.inner.num_views(index)
+
+    def __getitem__(self, index: int):  # type: ignore[no-untyped-def]
+        s = self.inner[index]
+        v = s.gt_global_orient.shape[0]
+        pose, betas = torch.eye(3).expand(23, 3, 3), torch.zeros(10)
+        joints = FakeBody()(betas.expand(v, 10), pose.expand(v, 23, 3, 3),
+                            s.gt_global_orient).h36m_joints
+        return replace(s, gt_body_pose=pose, gt_betas=betas, gt_joints3d=joints)
+
+
+class _RestBodyModel(torch.nn.Module):
+    """Predicts the rest body exactly and a wrong root orientation for every view."""
+
+    def forward(self, images: torch.Tensor, view_mask: torch.Tensor) -> UHMROutput:
+        b, v = view_mask.shape
+        orient = axis_angle_to_matrix(torch.tensor([0.4, -0.2, 0.3])).expand(b, v, 3, 3)
+        return UHMROutput(body_pose=torch.eye(3).expand(b, 23, 3, 3), betas=torch.zeros(b, 10),
+                          global_orient=orient, cam=torch.zeros(b, v, 3),
+                          cam_t=torch.tensor([0.0, 0.0, 40.0]).expand(b, v, 3))
+
+
+def test_oracles_split_the_error_between_root_and_body() -> None:
+    data, model, config = _RestBodyData(), _RestBodyModel(), EvalConfig(batch_size=2)
+
+    def mpjpe(oracle: str) -> float:
+        results = evaluate_views(model, FakeBody(), data, (1, 2), config, progress=False,
+                                 oracle=oracle)
+        return results[2]["mpjpe_mm"]
+
+    assert mpjpe("") > 10.0  # the wrong root orientation costs
+    assert mpjpe("body") == pytest.approx(mpjpe(""), abs=1e-4)  # the body was already exact
+    assert mpjpe("root") < 1e-3  # with the true root nothing is left
+    with pytest.raises(EvaluationError, match="oracle"):
+        evaluate_views(model, FakeBody(), data, (1,), config, progress=False, oracle="camera")
