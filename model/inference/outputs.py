@@ -4,9 +4,6 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-import torch
-
-from model.geometry.rotation import matrix_to_axis_angle
 
 BoxSource = Literal["given", "detected", "full_image"]
 Box = tuple[float, float, float, float]
@@ -30,6 +27,7 @@ class ViewReconstruction:
     box_source: BoxSource
     crop_box: Box  # the square crop box, full-image pixels (may leave the image)
     global_orient: np.ndarray  # (3, 3) root orientation in this camera = body-to-camera rotation
+    global_orient_aa: np.ndarray  # (3,) the same as axis-angle, radians
     weak_cam: np.ndarray  # (3,) (s, tx, ty) in normalised crop coordinates
     crop_camera: CameraEstimate  # intrinsics in 256-pixel crop coordinates
     crop_intrinsics_full_image: np.ndarray  # (3, 3) the crop camera's exact K in full-image px
@@ -44,17 +42,12 @@ class Reconstruction:
 
     betas: np.ndarray  # (10,)
     body_pose: np.ndarray  # (23, 3, 3) rotation matrices, parent-relative
+    body_pose_aa: np.ndarray  # (23, 3) the same as axis-angle, radians
     vertices: np.ndarray  # (M, 3) body frame (global_orient = I), metres
     faces: np.ndarray  # (F, 3) int64
     joints_3d: np.ndarray  # (17, 3) H36M joints in the body frame, metres
     root_joint: np.ndarray  # (3,) SMPL joint 0 (pelvis) in the body frame, metres
     views: list[ViewReconstruction]
-
-    @property
-    def body_pose_aa(self) -> np.ndarray:
-        """(23, 3) axis-angle, radians."""
-        aa: np.ndarray = matrix_to_axis_angle(torch.from_numpy(self.body_pose)).numpy()
-        return aa
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready parameters (no mesh); the layout of the service's response."""
@@ -76,8 +69,7 @@ def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
             "box_source": v.box_source,
             "crop_box": list(v.crop_box),
             "global_orient_rotmat": _rows(v.global_orient),
-            "global_orient_aa": _rows(
-                matrix_to_axis_angle(torch.from_numpy(v.global_orient)).numpy()),
+            "global_orient_aa": _rows(v.global_orient_aa),
             "weak_cam": _rows(v.weak_cam),
             "body_to_camera_rotation": _rows(v.global_orient),
             "crop_camera": {

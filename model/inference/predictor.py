@@ -36,6 +36,7 @@ from model.geometry.camera import (
     intrinsics_matrix,
     project_to_crop,
 )
+from model.geometry.rotation import matrix_to_axis_angle
 from model.inference.loading import LoadedModel, load_model
 from model.inference.outputs import (
     Box,
@@ -264,6 +265,10 @@ class Predictor:
 
         # Post-processing in float64 on the CPU: cheap, and exact enough to compare batches.
         rot = out.global_orient.double().cpu()  # (B, V, 3, 3)
+        pose = out.body_pose.double().cpu()  # (B, 23, 3, 3)
+        # axis-angle for the whole batch at once (per request it cost more than the forward)
+        rot_aa = matrix_to_axis_angle(rot)  # (B, V, 3)
+        pose_aa = matrix_to_axis_angle(pose)  # (B, 23, 3)
         cam = out.cam.double().cpu()  # (B, V, 3)
         cam_t = out.cam_t.double().cpu()  # (B, V, 3)
         joints = body.h36m_joints.double().cpu()  # (B, 17, 3) body frame
@@ -293,6 +298,7 @@ class Predictor:
                     box_source=view.box_source,
                     crop_box=view.transform.box_xyxy,
                     global_orient=rot[i, j].numpy(),
+                    global_orient_aa=rot_aa[i, j].numpy(),
                     weak_cam=cam[i, j].numpy(),
                     crop_camera=CameraEstimate(
                         cam_t[i, j].numpy(), k_crop, (cam_t[i, j] + root_shift[i, j]).numpy()
@@ -307,7 +313,8 @@ class Predictor:
                 ))
             results.append(Reconstruction(
                 betas=out.betas[i].double().cpu().numpy(),
-                body_pose=out.body_pose[i].double().cpu().numpy(),
+                body_pose=pose[i].numpy(),
+                body_pose_aa=pose_aa[i].numpy(),
                 vertices=vertices[i],
                 faces=self._faces,
                 joints_3d=joints[i].numpy(),

@@ -94,6 +94,17 @@ def test_to_dict_is_json_ready(predictor: Predictor, tmp_path: Path) -> None:
     assert np.asarray(back["views"][0]["keypoints_2d"]).shape == (17, 2)
 
 
+def test_axis_angle_fields_match_the_rotation_matrices(predictor: Predictor) -> None:
+    from model.geometry.rotation import axis_angle_to_matrix
+
+    rec = predictor.predict(_images(3))  # the network's rotations are float32: 1e-5
+    torch.testing.assert_close(axis_angle_to_matrix(torch.from_numpy(rec.body_pose_aa)),
+                               torch.from_numpy(rec.body_pose), atol=1e-5, rtol=0)
+    for view in rec.views:
+        torch.testing.assert_close(axis_angle_to_matrix(torch.from_numpy(view.global_orient_aa)),
+                                   torch.from_numpy(view.global_orient), atol=1e-5, rtol=0)
+
+
 def test_numpy_normalisation_matches_the_crop_module_bit_for_bit() -> None:
     from model.data.crop import normalise_image
     from model.inference.predictor import normalise_crop
