@@ -1,11 +1,11 @@
 # The shipped demo model (model/assets/uhmr_demo.safetensors): U-HMR trained from scratch on
-# the project's synthetic renders, on a shared 2-core CPU (53 min here). README, section
+# the project's synthetic renders, on this 2-core CPU (100 min here). README, section
 # "Training and evaluation", has the results. Data (lighter clutter: configs/synth_demo.json):
 #   uhmr synth --config configs/synth_demo.json --out data/synth/easy_train --num-samples 6000 --views 8 8 --seed 21
 #   uhmr synth --config configs/synth_demo.json --out data/synth/easy_val --num-samples 200 --views 8 8 --seed 22
 # Training (add --resume to continue after an interruption):
-#   nohup nice uhmr train --config configs/demo.yaml --out runs/demo_easy --threads 1 --no-progress &
-#   (one intra-op thread: on the loaded 2-core machine two threads spin and run 3-4x slower)
+#   nohup nice uhmr train --config configs/demo.yaml --out runs/demo_d --threads 2 --no-progress &
+#   (two intra-op threads on an otherwise idle machine; on a loaded one use --threads 1)
 model:
   image_size: 64  # 64 px crops: ~4x cheaper than 128 on the CPU, still shows the part colours
   backbone: {kind: resnet, resnet: {depth: 18, width: 32}}  # half-width ResNet-18
@@ -15,7 +15,7 @@ model:
 loss:  # U-HMR's mean reductions; the keypoint weights are the paper's; no adversarial prior
   keypoints_3d: 0.05
   keypoints_2d: 0.01
-  global_orient: 0.05  # paper 0.001: 50x, from scratch the rotation targets speed learning up
+  global_orient: 0.2  # paper 0.001: 200x; each view's root orientation is not fused, weight it
   body_pose: 0.05  # paper 0.001 (pilots: -8% MPJPE, -16% PA-MPJPE after 150 steps)
   betas: 0.005  # paper 0.0005
   adversarial: 0.0
@@ -29,7 +29,7 @@ train:
   batch_size: 8  # small batches: more updates per image on a CPU
   min_views: 1
   max_views: 8
-  max_steps: 10000
+  max_steps: 24000
   log_every: 20
   checkpoint_every: 200
   val_every: 1000

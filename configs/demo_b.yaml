@@ -1,6 +1,6 @@
-# Demo run D: configs/demo.yaml (run B) with 4x the root-orientation weight, two threads on an
-# idle machine and 24000 steps. Data as configs/demo.yaml. Training:
-#   nohup nice uhmr train --config configs/demo_d.yaml --out runs/demo_d --threads 2 --no-progress &
+# Demo run B (shipped second, then replaced by configs/demo.yaml): lighter clutter, batch 8,
+# lr 1e-3, 10000 steps, one thread; 54 min here. Data as configs/demo.yaml. Training:
+#   nohup nice uhmr train --config configs/demo_b.yaml --out runs/demo_easy --threads 1 --no-progress &
 model:
   image_size: 64  # 64 px crops: ~4x cheaper than 128 on the CPU, still shows the part colours
   backbone: {kind: resnet, resnet: {depth: 18, width: 32}}  # half-width ResNet-18
@@ -10,7 +10,7 @@ model:
 loss:  # U-HMR's mean reductions; the keypoint weights are the paper's; no adversarial prior
   keypoints_3d: 0.05
   keypoints_2d: 0.01
-  global_orient: 0.2  # paper 0.001: 200x; each view's root orientation is not fused, weight it
+  global_orient: 0.05  # paper 0.001: 50x, from scratch the rotation targets speed learning up
   body_pose: 0.05  # paper 0.001 (pilots: -8% MPJPE, -16% PA-MPJPE after 150 steps)
   betas: 0.005  # paper 0.0005
   adversarial: 0.0
@@ -24,7 +24,7 @@ train:
   batch_size: 8  # small batches: more updates per image on a CPU
   min_views: 1
   max_views: 8
-  max_steps: 24000
+  max_steps: 10000
   log_every: 20
   checkpoint_every: 200
   val_every: 1000
