@@ -45,6 +45,13 @@ class EvaluationError(ValueError):
     """Nothing to evaluate, or bad arguments; the message says what to change."""
 
 
+def rotation_error_deg(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle between rotations: (N, 3, 3), (N, 3, 3) -> (N,) degrees."""
+    relative = pred.transpose(-1, -2) @ gt
+    cos = (relative.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+    return torch.rad2deg(torch.acos(cos.clamp(-1.0, 1.0)))
+
+
 def eval_plans(view_counts: Sequence[int], n: int, seed: int) -> list[ViewPlan]:
     """The n-view input of every sample with at least n views (nested across n)."""
     plans = []
@@ -84,7 +91,9 @@ def evaluate_views(
 
     Returns:
         ``{n: {"mpjpe_mm", "pa_mpjpe_mm", "pck", "auc", "instances", "samples"}}`` for every
-        n that at least one sample can provide.
+        n that at least one sample can provide, plus ``root_error_deg_median`` (the median
+        angle between each view's predicted and true root orientation) where samples have
+        SMPL ground truth.
     """
     if oracle and oracle not in ORACLES:
         raise EvaluationError(f"oracle must be one of {ORACLES}, got {oracle!r}")
@@ -104,6 +113,7 @@ def evaluate_views(
         for n, plans in jobs.items():
             acc = MetricAccumulator(config.pck_threshold_mm, config.auc_max_mm,
                                     config.auc_step_mm)
+            root_deg: list[torch.Tensor] = []
             for start in range(0, len(plans), bs):
                 chunk = plans[start:start + bs]
                 batch = collate_multiview(
@@ -121,8 +131,14 @@ def evaluate_views(
                 keep = batch.view_mask & batch.has_joints3d[:, None]  # (B, V)
                 acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
                            batch.joints_vis[keep])
+                scored = batch.view_mask & has[:, None]  # (B, V) views with a true root
+                root_deg.append(rotation_error_deg(out.global_orient[scored],
+                                                   batch.gt_global_orient[scored]))
                 bar.update(1)
             results[n] = {**acc.summary(), "samples": float(len(plans))}
+            errors = torch.cat(root_deg)
+            if errors.numel():  # the prediction's, whatever the oracle
+                results[n]["root_error_deg_median"] = float(errors.median())
             bar.set_postfix(views=n, mpjpe=f"{results[n]['mpjpe_mm']:.1f}")
     model.train(was_training)
     return results

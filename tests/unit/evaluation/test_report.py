@@ -91,3 +91,20 @@ def test_oracles_split_the_error_between_root_and_body() -> None:
     assert mpjpe("root") < 1e-3  # with the true root nothing is left
     with pytest.raises(EvaluationError, match="oracle"):
         evaluate_views(model, FakeBody(), data, (1,), config, progress=False, oracle="camera")
+
+
+def test_root_error_is_the_angle_of_the_wrong_orientation() -> None:
+    from model.evaluation.evaluate import rotation_error_deg
+
+    data, model, config = _RestBodyData(), _RestBodyModel(), EvalConfig(batch_size=2)
+    results = evaluate_views(model, FakeBody(), data, (2,), config, progress=False)
+    pred = axis_angle_to_matrix(torch.tensor([0.4, -0.2, 0.3]))
+    counts = [data.num_views(i) for i in range(len(data))]
+    angles = torch.cat([  # the same views the evaluation used, angles by hand
+        rotation_error_deg(pred.expand(2, 3, 3), data[p.index].gt_global_orient[list(p.views)])
+        for p in eval_plans(counts, 2, config.seed)])
+    assert results[2]["root_error_deg_median"] == pytest.approx(float(angles.median()))
+    assert angles.min() > 1.0  # the wrong orientation is wrong for every view
+    quarter_turn = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, torch.pi / 2]]))
+    assert rotation_error_deg(quarter_turn, torch.eye(3)[None]).item() == pytest.approx(90.0)
+    assert rotation_error_deg(pred[None], pred[None]).item() == pytest.approx(0.0, abs=0.1)
