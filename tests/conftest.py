@@ -11,7 +11,6 @@ import torch
 FIXTURES = Path(__file__).parent / "fixtures"
 
 
-
 @pytest.fixture(autouse=True)
 def _one_thread() -> Iterator[None]:
     """One intra-op thread per test (restored after): on a loaded 2-core machine two OpenMP

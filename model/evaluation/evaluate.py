@@ -29,6 +29,7 @@ from tqdm import tqdm
 from model.config import EvalConfig, from_dict, to_dict
 from model.data.collate import collate_multiview
 from model.evaluation.metrics import MetricAccumulator
+from model.geometry.rotation import geodesic_angle
 from model.losses import pose_views
 from model.training.sampling import MultiViewDataset, ViewPlan, load_views, view_counts_of
 
@@ -43,13 +44,6 @@ ORACLES = ("root", "body")
 
 class EvaluationError(ValueError):
     """Nothing to evaluate, or bad arguments; the message says what to change."""
-
-
-def rotation_error_deg(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    """Geodesic angle between rotations: (N, 3, 3), (N, 3, 3) -> (N,) degrees."""
-    relative = pred.transpose(-1, -2) @ gt
-    cos = (relative.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
-    return torch.rad2deg(torch.acos(cos.clamp(-1.0, 1.0)))
 
 
 def eval_plans(view_counts: Sequence[int], n: int, seed: int) -> list[ViewPlan]:
@@ -132,8 +126,8 @@ def evaluate_views(
                 acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
                            batch.joints_vis[keep])
                 scored = batch.view_mask & has[:, None]  # (B, V) views with a true root
-                root_deg.append(rotation_error_deg(out.global_orient[scored],
-                                                   batch.gt_global_orient[scored]))
+                root_deg.append(torch.rad2deg(geodesic_angle(out.global_orient[scored],
+                                                             batch.gt_global_orient[scored])))
                 bar.update(1)
             results[n] = {**acc.summary(), "samples": float(len(plans))}
             errors = torch.cat(root_deg)

@@ -266,6 +266,7 @@ class Predictor:
         # Post-processing in float64 on the CPU: cheap, and exact enough to compare batches.
         rot = out.global_orient.double().cpu()  # (B, V, 3, 3)
         pose = out.body_pose.double().cpu()  # (B, 23, 3, 3)
+        betas = out.betas.double().cpu()  # (B, 10)
         # axis-angle for the whole batch at once (per request it cost more than the forward)
         rot_aa = matrix_to_axis_angle(rot)  # (B, V, 3)
         pose_aa = matrix_to_axis_angle(pose)  # (B, 23, 3)
@@ -312,7 +313,7 @@ class Predictor:
                     joints_3d=(posed[i, j] + full_t[i, j]).numpy(),
                 ))
             results.append(Reconstruction(
-                betas=out.betas[i].double().cpu().numpy(),
+                betas=betas[i].numpy(),
                 body_pose=pose[i].numpy(),
                 body_pose_aa=pose_aa[i].numpy(),
                 vertices=vertices[i],
