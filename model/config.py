@@ -99,10 +99,14 @@ class PositionConfig:
 
 @dataclass(frozen=True)
 class CameraHeadConfig:
-    """CPE (§2.6): pooled feature -> Linear -> Dropout -> Linear -> Dropout, no activation."""
+    """CPE (§2.6): pooled feature -> Linear -> Dropout -> Linear -> Dropout, then readouts."""
 
     hidden_dim: int = 1024  # width of fc1 and fc2 (hard-coded 1024 in the official code)
     dropout: float = 0.5  # after fc1 and after fc2, train mode only
+    activation: str = "none"  # after fc1 and fc2: CAMERA_ACTIVATIONS; "none" = official (affine)
+
+
+CAMERA_ACTIVATIONS = ("none", "gelu")
 
 
 @dataclass(frozen=True)

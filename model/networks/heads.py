@@ -11,9 +11,10 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from model.config import CameraHeadConfig, DecoderConfig, PositionConfig
+from model.config import CAMERA_ACTIVATIONS, CameraHeadConfig, DecoderConfig, PositionConfig
 from model.geometry.rotation import rot6d_to_matrix
 from model.networks.decoder import TransformerDecoder
+from model.networks.errors import NetworkConfigError
 from model.networks.mean_params import NUM_BODY_JOINTS, MeanParams
 from model.networks.position import MultiViewPositionEmbedding
 
@@ -73,6 +74,8 @@ class CameraHead(nn.Module):
 
     ``fc1 -> Dropout -> fc2 -> Dropout`` with no activation between (as SPIN's regressor and
     the official code), then two linear readouts residual on the mean root and mean camera.
+    ``config.activation = "gelu"`` puts a GELU after fc1 and after fc2 (the paper says MLP; the
+    official one is affine, so each view's root orientation is linear in its pooled feature).
 
     Args:
         channels: feature channels C.
@@ -85,6 +88,10 @@ class CameraHead(nn.Module):
         self.fc1 = nn.Linear(channels, config.hidden_dim)
         self.fc2 = nn.Linear(config.hidden_dim, config.hidden_dim)
         self.dropout = nn.Dropout(config.dropout)
+        if config.activation not in CAMERA_ACTIVATIONS:
+            raise NetworkConfigError(f"unknown camera activation {config.activation!r}; use one "
+                                     f"of {CAMERA_ACTIVATIONS}")
+        self.act: nn.Module = nn.GELU() if config.activation == "gelu" else nn.Identity()
         self.dec_orient = nn.Linear(config.hidden_dim, 6)
         self.dec_cam = nn.Linear(config.hidden_dim, 3)
         self.register_buffer("init_global_orient", mean.global_orient_6d.reshape(1, 6).clone())
@@ -92,7 +99,7 @@ class CameraHead(nn.Module):
 
     def forward(self, pooled: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, C) pooled features of N views -> orientation (N, 6) SPIN 6D, camera (N, 3)."""
-        hidden = self.dropout(self.fc2(self.dropout(self.fc1(pooled))))
+        hidden = self.dropout(self.act(self.fc2(self.dropout(self.act(self.fc1(pooled))))))
         orient_6d = self.dec_orient(hidden) + self.init_global_orient
         cam = self.dec_cam(hidden) + self.init_cam
         return orient_6d, cam
