@@ -1,10 +1,11 @@
-# The shipped demo model (model/assets/uhmr_demo.safetensors): U-HMR trained from scratch on
-# the project's synthetic renders, on this 2-core CPU (100 min here). README, section
+# The shipped demo model (model/assets/uhmr_demo.safetensors, run E): U-HMR trained from scratch
+# on the project's synthetic renders, on this 2-core CPU (99 min here). README, section
 # "Training and evaluation", has the results. Data (lighter clutter: configs/synth_demo.json):
 #   uhmr synth --config configs/synth_demo.json --out data/synth/easy_train --num-samples 6000 --views 8 8 --seed 21
 #   uhmr synth --config configs/synth_demo.json --out data/synth/easy_val --num-samples 200 --views 8 8 --seed 22
-# Training (add --resume to continue after an interruption):
-#   nohup nice uhmr train --config configs/demo.yaml --out runs/demo_d --threads 2 --no-progress &
+#   uhmr synth --config configs/synth_demo.json --out data/synth/easy_train2 --num-samples 12000 --views 8 8 --seed 25
+# Training (add --resume to continue after an interruption; resume is exact):
+#   nohup nice uhmr train --config configs/demo.yaml --out runs/demo_e --threads 2 --no-progress &
 #   (two intra-op threads on an otherwise idle machine; on a loaded one use --threads 1)
 model:
   image_size: 64  # 64 px crops: ~4x cheaper than 128 on the CPU, still shows the part colours
@@ -20,7 +21,7 @@ loss:  # U-HMR's mean reductions; the keypoint weights are the paper's; no adver
   betas: 0.005  # paper 0.0005
   adversarial: 0.0
 train:
-  train_data: data/synth/easy_train
+  train_data: data/synth/easy_train,data/synth/easy_train2
   val_data: data/synth/easy_val
   lr: 1.0e-3  # from scratch: 100x the paper's fine-tuning lr (1e-5)
   weight_decay: 1.0e-4
@@ -29,7 +30,7 @@ train:
   batch_size: 8  # small batches: more updates per image on a CPU
   min_views: 1
   max_views: 8
-  max_steps: 24000
+  max_steps: 30000
   log_every: 20
   checkpoint_every: 200
   val_every: 1000

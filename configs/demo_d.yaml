@@ -1,9 +1,7 @@
-# Demo run E (in progress, resumable): configs/demo.yaml on 3x the data (18000 samples) and
-# 30000 steps, to test whether more data lifts the 4-view gain (run D overfit: train-batch 69 mm
-# vs validation 96.5 mm). Data: configs/demo.yaml's, plus
-#   uhmr synth --config configs/synth_demo.json --out data/synth/easy_train2 --num-samples 12000 --views 8 8 --seed 25 --workers 2
-# Training (continue with --resume after an interruption; resume is exact):
-#   nohup nice uhmr train --config configs/demo_e.yaml --out runs/demo_e --threads 2 --no-progress &
+# Demo run D (shipped third, then replaced by configs/demo.yaml, which is this on 3x the data
+# and 30000 steps): 24000 steps on 6000 samples; 100 min here. Data as configs/demo.yaml's first
+# two commands. Training:
+#   nohup nice uhmr train --config configs/demo_d.yaml --out runs/demo_d --threads 2 --no-progress &
 model:
   image_size: 64  # 64 px crops: ~4x cheaper than 128 on the CPU, still shows the part colours
   backbone: {kind: resnet, resnet: {depth: 18, width: 32}}  # half-width ResNet-18
@@ -18,7 +16,7 @@ loss:  # U-HMR's mean reductions; the keypoint weights are the paper's; no adver
   betas: 0.005  # paper 0.0005
   adversarial: 0.0
 train:
-  train_data: data/synth/easy_train,data/synth/easy_train2
+  train_data: data/synth/easy_train
   val_data: data/synth/easy_val
   lr: 1.0e-3  # from scratch: 100x the paper's fine-tuning lr (1e-5)
   weight_decay: 1.0e-4
@@ -27,7 +25,7 @@ train:
   batch_size: 8  # small batches: more updates per image on a CPU
   min_views: 1
   max_views: 8
-  max_steps: 30000
+  max_steps: 24000
   log_every: 20
   checkpoint_every: 200
   val_every: 1000
