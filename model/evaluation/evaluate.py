@@ -29,7 +29,7 @@ from tqdm import tqdm
 from model.config import EvalConfig, from_dict, to_dict
 from model.data.collate import collate_multiview
 from model.evaluation.metrics import MetricAccumulator
-from model.geometry.rotation import geodesic_angle
+from model.geometry.rotation import matrix_to_axis_angle
 from model.losses import pose_views
 from model.training.sampling import MultiViewDataset, ViewPlan, load_views, view_counts_of
 
@@ -86,8 +86,10 @@ def evaluate_views(
     Returns:
         ``{n: {"mpjpe_mm", "pa_mpjpe_mm", "pck", "auc", "instances", "samples"}}`` for every
         n that at least one sample can provide, plus ``root_error_deg_median`` (the median
-        angle between each view's predicted and true root orientation) where samples have
-        SMPL ground truth.
+        angle between each view's predicted and true root orientation) and
+        ``root_error_{x,y,z}_deg_median`` (the median size of that error rotation's component
+        about the camera's x (right), y (down) and z (optical) axis) where samples have SMPL
+        ground truth.
     """
     if oracle and oracle not in ORACLES:
         raise EvaluationError(f"oracle must be one of {ORACLES}, got {oracle!r}")
@@ -126,13 +128,17 @@ def evaluate_views(
                 acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
                            batch.joints_vis[keep])
                 scored = batch.view_mask & has[:, None]  # (B, V) views with a true root
-                root_deg.append(torch.rad2deg(geodesic_angle(out.global_orient[scored],
-                                                             batch.gt_global_orient[scored])))
+                # the error rotation in the camera frame, pred = E @ gt, as a rotation vector
+                error = out.global_orient[scored] @ batch.gt_global_orient[scored].transpose(-1, -2)
+                root_deg.append(torch.rad2deg(matrix_to_axis_angle(error)))  # (N, 3)
                 bar.update(1)
             results[n] = {**acc.summary(), "samples": float(len(plans))}
-            errors = torch.cat(root_deg)
+            errors = torch.cat(root_deg)  # (N, 3) degrees
             if errors.numel():  # the prediction's, whatever the oracle
-                results[n]["root_error_deg_median"] = float(errors.median())
+                results[n]["root_error_deg_median"] = float(errors.norm(dim=-1).median())
+                for axis, name in enumerate("xyz"):
+                    results[n][f"root_error_{name}_deg_median"] = float(
+                        errors[:, axis].abs().median())
             bar.set_postfix(views=n, mpjpe=f"{results[n]['mpjpe_mm']:.1f}")
     model.train(was_training)
     return results

@@ -49,8 +49,9 @@ def test_markdown_and_plot(tmp_path: Path) -> None:
 class _RestBodyData(torch.utils.data.Dataset):
     """`RandomMultiView` samples re-labelled with the rest body (identity pose, zero betas)."""
 
-    def __init__(self) -> None:
+    def __init__(self, orient: torch.Tensor | None = None) -> None:
         self.inner = RandomMultiView(n=5, max_views=3)
+        self.orient = orient  # (3, 3) every view's true root orientation; None = the inner's
 
     def __len__(self) -> int:
         return len(self.inner)
@@ -61,6 +62,8 @@ class _RestBodyData(torch.utils.data.Dataset):
     def __getitem__(self, index: int):  # type: ignore[no-untyped-def]
         s = self.inner[index]
         v = s.gt_global_orient.shape[0]
+        if self.orient is not None:
+            s = replace(s, gt_global_orient=self.orient.expand(v, 3, 3).clone())
         pose, betas = torch.eye(3).expand(23, 3, 3), torch.zeros(10)
         joints = FakeBody()(betas.expand(v, 10), pose.expand(v, 23, 3, 3),
                             s.gt_global_orient).h36m_joints
@@ -68,11 +71,16 @@ class _RestBodyData(torch.utils.data.Dataset):
 
 
 class _RestBodyModel(torch.nn.Module):
-    """Predicts the rest body exactly and a wrong root orientation for every view."""
+    """Predicts the rest body exactly and one root orientation (default: wrong) for every view."""
+
+    def __init__(self, orient: torch.Tensor | None = None) -> None:
+        super().__init__()
+        self.orient = axis_angle_to_matrix(torch.tensor([0.4, -0.2, 0.3])) if orient is None \
+            else orient
 
     def forward(self, images: torch.Tensor, view_mask: torch.Tensor) -> UHMROutput:
         b, v = view_mask.shape
-        orient = axis_angle_to_matrix(torch.tensor([0.4, -0.2, 0.3])).expand(b, v, 3, 3)
+        orient = self.orient.expand(b, v, 3, 3)
         return UHMROutput(body_pose=torch.eye(3).expand(b, 23, 3, 3), betas=torch.zeros(b, 10),
                           global_orient=orient, cam=torch.zeros(b, v, 3),
                           cam_t=torch.tensor([0.0, 0.0, 40.0]).expand(b, v, 3))
@@ -109,3 +117,15 @@ def test_root_error_is_the_angle_of_the_wrong_orientation() -> None:
     quarter_turn = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, torch.pi / 2]]))
     assert rotation_error_deg(quarter_turn, torch.eye(3)[None]).item() == pytest.approx(90.0)
     assert rotation_error_deg(pred[None], pred[None]).item() == pytest.approx(0.0, abs=0.1)
+
+
+def test_root_error_splits_into_camera_axes() -> None:
+    true = axis_angle_to_matrix(torch.tensor([0.7, 1.9, -0.4]))
+    error_aa = torch.tensor([0.1, -0.2, 0.3])  # pred = E @ true: about camera x, y, z
+    pred = axis_angle_to_matrix(error_aa) @ true
+    results = evaluate_views(_RestBodyModel(pred), FakeBody(), _RestBodyData(true), (1,),
+                             EvalConfig(batch_size=2), progress=False)[1]
+    axes = [results[f"root_error_{a}_deg_median"] for a in "xyz"]
+    assert axes == pytest.approx(torch.rad2deg(error_aa.abs()).tolist(), abs=1e-3)
+    assert results["root_error_deg_median"] == pytest.approx(
+        float(torch.rad2deg(error_aa.norm())), abs=1e-3)
