@@ -53,12 +53,6 @@ def matrix_to_axis_angle(rotmat: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def geodesic_angle(r1: torch.Tensor, r2: torch.Tensor) -> torch.Tensor:
-    """Angle (radians, in [0, pi]) of the rotation between (..., 3, 3) r1 and r2."""
-    out: torch.Tensor = roma.rotmat_geodesic_distance(r1, r2)
-    return out
-
-
 def orthonormalize(rotmat: torch.Tensor) -> torch.Tensor:
     """Project (..., 3, 3) near-rotations onto SO(3) (special Procrustes)."""
     out: torch.Tensor = roma.special_procrustes(rotmat)

@@ -7,7 +7,7 @@ import torch
 from model.config import EvalConfig
 from model.evaluation.evaluate import EvaluationError, eval_plans, evaluate_views
 from model.evaluation.report import markdown_report, plot_views
-from model.geometry.rotation import axis_angle_to_matrix, geodesic_angle
+from model.geometry.rotation import axis_angle_to_matrix
 from model.networks.uhmr import UHMR, UHMROutput
 from tests.unit.training.fakes import FakeBody, RandomMultiView, tiny_experiment
 
@@ -103,7 +103,9 @@ def test_oracles_split_the_error_between_root_and_body() -> None:
 
 def test_root_error_is_the_angle_of_the_wrong_orientation() -> None:
     def rotation_error_deg(r1: torch.Tensor, r2: torch.Tensor) -> torch.Tensor:
-        return torch.rad2deg(geodesic_angle(r1, r2))
+        # by hand: cos(angle) = (trace(r1^T r2) - 1) / 2
+        trace = (r1.transpose(-1, -2) @ r2).diagonal(dim1=-2, dim2=-1).sum(-1)
+        return torch.rad2deg(torch.acos(((trace - 1) / 2).clamp(-1, 1)))
 
     data, model, config = _RestBodyData(), _RestBodyModel(), EvalConfig(batch_size=2)
     results = evaluate_views(model, FakeBody(), data, (2,), config, progress=False)
