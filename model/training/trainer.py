@@ -134,7 +134,7 @@ class Trainer:
             if self.critic is not None:
                 self.critic_net = DistributedDataParallel(self.critic, device_ids=ids)
         betas = (float(self.tc.adam_betas[0]), float(self.tc.adam_betas[1]))
-        # fused: one kernel for all parameters (CPU and CUDA); 4x faster steps than the loop
+        # fused: one kernel for all parameters (CPU and CUDA); optimiser steps 4x faster here
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=self.tc.lr, betas=betas,
                                            weight_decay=self.tc.weight_decay, fused=True)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
