@@ -199,7 +199,11 @@ class TrainConfig:
     val_views: tuple[int, ...] = (1, 4)  # view counts validated; best = lowest mean MPJPE
     val_samples: int = 256  # validation samples per view count (from the start of val_data)
     num_workers: int = 0  # DataLoader worker processes per rank
+    backbone_precision: str = "float32"  # or "bfloat16": autocast the backbone when training
     seed: int = 0  # model init, data order and view choice
+
+
+BACKBONE_PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)

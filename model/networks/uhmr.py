@@ -78,6 +78,9 @@ class UHMR(nn.Module):
         self.head = build_head(config, self.backbone.out_channels, mean)
         self._crop = (vit_crop_columns(config.image_size) if config.backbone.kind == "vit"
                       else (0, config.image_size))
+        # set by the trainer (train.backbone_precision): the backbone runs under this autocast
+        # dtype in training mode; evaluation and serving stay in the weights' dtype
+        self.train_autocast: torch.dtype | None = None
 
     def _check_inputs(self, images: torch.Tensor, view_mask: torch.Tensor) -> None:
         s = self.config.image_size
@@ -107,7 +110,10 @@ class UHMR(nn.Module):
         self._check_inputs(images, view_mask)
         start, stop = self._crop
         real = images[view_mask][..., start:stop]  # (N_real, 3, S, S') a ViT reads 3/4 columns
-        feats: torch.Tensor = self.backbone(real)  # (N_real, C, h, w)
+        autocast = self.training and self.train_autocast is not None
+        with torch.autocast(real.device.type, dtype=self.train_autocast, enabled=autocast):
+            feats: torch.Tensor = self.backbone(real)  # (N_real, C, h, w)
+        feats = feats.to(images.dtype)  # the head runs in the input's precision
         out = feats.new_zeros(*view_mask.shape, *feats.shape[1:])
         out[view_mask] = feats
         return out

@@ -25,10 +25,11 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 
-from model.config import TrainConfig
+from model.config import BACKBONE_PRECISIONS, TrainConfig
 from model.data.collate import MultiViewBatch, MultiViewSample, collate_multiview
 from model.discriminator import Discriminator
 from model.losses import compute_losses
+from model.networks.uhmr import UHMR
 from model.training import support
 from model.training.distributed import (
     DistInfo,
@@ -120,6 +121,12 @@ class Trainer:
         body = body if body is not None else support.build_body(self.tc.body_model)
         self.model = model.to(device)
         self.body = body.to(device)
+        precision = self.tc.backbone_precision
+        if precision not in BACKBONE_PRECISIONS:
+            raise TrainingError(f"unknown train.backbone_precision {precision!r}; use one of "
+                                f"{BACKBONE_PRECISIONS}")
+        if isinstance(self.model, UHMR):
+            self.model.train_autocast = (torch.bfloat16 if precision == "bfloat16" else None)
         self.critic: Discriminator | None = None
         self.prior: PosePrior | None = None
         if config.loss.adversarial > 0:

@@ -37,8 +37,9 @@ def _trainer(tmp: Path, resume: bool = False, **train: object) -> Trainer:
                    prior=_prior(), resume=resume, progress=False)
 
 
-def test_one_step_lowers_the_loss_on_a_fixed_batch(tmp_path: Path) -> None:
-    trainer = _trainer(tmp_path, lr=1e-3)
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_one_step_lowers_the_loss_on_a_fixed_batch(tmp_path: Path, precision: str) -> None:
+    trainer = _trainer(tmp_path, lr=1e-3, backbone_precision=precision)
     data = RandomMultiView(n=4)
     batch = collate_multiview([data[i] for i in range(4)])
 
@@ -83,3 +84,27 @@ def test_a_run_directory_is_not_overwritten(tmp_path: Path) -> None:
     _trainer(tmp_path, max_steps=100).fit(stop_step=1)
     with pytest.raises(TrainingError):
         _trainer(tmp_path, max_steps=100)
+
+
+def test_bfloat16_backbone_runs_in_training_mode_only(tmp_path: Path) -> None:
+    trainer = _trainer(tmp_path, backbone_precision="bfloat16")
+    model = trainer.model
+    seen: list[torch.dtype] = []
+    model.backbone.register_forward_hook(lambda _m, _i, out: seen.append(out.dtype))
+    batch = collate_multiview([RandomMultiView(n=4)[i] for i in range(4)])
+
+    log = trainer.train_step(batch)
+    assert seen == [torch.bfloat16] and np.isfinite(log["loss"])
+    model.train()
+    assert model.features(batch.images, batch.view_mask).dtype == torch.float32  # head input
+    model.eval()
+    with torch.no_grad():
+        model(batch.images, batch.view_mask)
+    assert seen[-1] == torch.float32  # validation and serving run the weights' dtype
+
+
+def test_an_unknown_backbone_precision_is_refused(tmp_path: Path) -> None:
+    from model.training.trainer import TrainingError
+
+    with pytest.raises(TrainingError, match="backbone_precision"):
+        _trainer(tmp_path, backbone_precision="float16")
