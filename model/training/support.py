@@ -221,3 +221,8 @@ def gather_objects(obj: Any, info: DistInfo) -> list[Any]:
     out: list[Any] = [None] * info.world_size
     dist.all_gather_object(out, obj)
     return out
+
+
+def minutes_to_go(step: int, max_steps: int, train_time_s: float) -> float:
+    """Training-clock minutes left at the run's average pace so far (validation excluded)."""
+    return max(0, max_steps - step) * train_time_s / max(1, step) / 60

@@ -199,9 +199,12 @@ class Trainer:
                     support.append_jsonl(self.out_dir, last)
                     bar.set_postfix(loss=f"{last['loss']:.4f}", mm=f"{last['mpjpe_mm']:.0f}")
                     if not self.progress:
-                        logger.info("step %d/%d loss %.4f train-batch MPJPE %.0f mm, %.0f img/s",
-                                    self.step, self.tc.max_steps, last["loss"],
-                                    last["mpjpe_mm"], last["images_per_s"])
+                        logger.info("step %d/%d loss %.4f train-batch MPJPE %.0f mm, %.0f img/s, "
+                                    "train clock %.1f min, about %.0f min to go", self.step,
+                                    self.tc.max_steps, last["loss"], last["mpjpe_mm"],
+                                    last["images_per_s"], self.train_time_s / 60,
+                                    support.minutes_to_go(self.step, self.tc.max_steps,
+                                                          self.train_time_s))
             if self.val_set is not None and (self.step % self.tc.val_every == 0
                                              or self.step == self.tc.max_steps):
                 self.validate()

@@ -108,3 +108,15 @@ def test_an_unknown_backbone_precision_is_refused(tmp_path: Path) -> None:
 
     with pytest.raises(TrainingError, match="backbone_precision"):
         _trainer(tmp_path, backbone_precision="float16")
+
+
+def test_the_log_line_says_how_long_the_run_has_to_go(tmp_path: Path,
+                                                      caplog: pytest.LogCaptureFixture) -> None:
+    from model.training.support import minutes_to_go
+
+    assert minutes_to_go(100, 400, 60.0) == pytest.approx(3.0)  # 300 steps at 0.6 s
+    assert minutes_to_go(400, 400, 60.0) == 0.0
+    with caplog.at_level("INFO", logger="model.training.trainer"):
+        _trainer(tmp_path, max_steps=4, log_every=2).fit()
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("step 2/4")]
+    assert len(lines) == 1 and "train clock" in lines[0] and "min to go" in lines[0]
