@@ -56,3 +56,10 @@ def test_rng_state_round_trip(tmp_path: Path) -> None:
     random.random(), np.random.rand(), torch.rand(())
     restore_rng(load_state(tmp_path / "s.pt")["rng"])
     assert (random.random(), float(np.random.rand()), float(torch.rand(()))) == expected
+
+
+@pytest.mark.parametrize("path", sorted(Path(__file__).parents[3].glob("configs/*.yaml")),
+                         ids=lambda p: p.name)
+def test_every_shipped_experiment_file_loads(path: Path) -> None:
+    config = load_experiment(path)
+    assert config.train.max_steps > 0 and config.model.image_size >= 16
