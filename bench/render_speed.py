@@ -38,15 +38,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.machine import cpu_name  # noqa: E402
+
 
 def _machine() -> str:
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        name = next(line.split(":", 1)[1].strip() for line in lscpu.splitlines()
-                    if line.startswith("Model name"))
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        name = platform.processor() or "unknown CPU"
-    return f"{name}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}"
+    return (f"{cpu_name()}, {os.cpu_count()} logical CPUs, "
+            f"{platform.system()} {platform.release()}")
 
 
 def _scene(size: int, count: int, seed: int = 0):  # type: ignore[no-untyped-def]

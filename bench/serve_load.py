@@ -33,6 +33,10 @@ import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.machine import cpu_name  # noqa: E402
+
 MODES = {
     "off": {"UHMR_MAX_BATCH_VIEWS": "1", "UHMR_MAX_BATCH_DELAY_MS": "0"},
     "on": {"UHMR_MAX_BATCH_VIEWS": "32", "UHMR_MAX_BATCH_DELAY_MS": "10"},
@@ -65,7 +69,6 @@ def render_pool(samples: int, seed: int, size: tuple[int, int]) -> tuple[list[li
         return pool, f"synthetic renders ({size[0]}x{size[1]} JPEG, model.data.synthetic)"
     except Exception as e:  # the renderer needs EGL and the default body
         print(f"synthetic renderer unavailable ({type(e).__name__}: {e}); drawing figures")
-        sys.path.insert(0, str(ROOT))
         from tests.integration.service.support import person_image
 
         pool = [[View(person_image(size[0], size[1], seed=100 * i + v),
@@ -209,14 +212,7 @@ async def run_level(url: str, pid: int, mode: str, clients: int, pool: list[list
 
 
 def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines():
-            if line.startswith("Model name"):
-                cpu = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
+    return f"{cpu_name()}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
 
 
 def main() -> int:

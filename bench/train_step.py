@@ -14,9 +14,7 @@ optimiser) after a warm-up. Data loading is not timed.
 
 import argparse
 import dataclasses
-import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -27,6 +25,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.machine import cpu_name  # noqa: E402
 from model.data.collate import MultiViewBatch, collate_multiview  # noqa: E402
 from model.training import support  # noqa: E402
 from model.training.experiment import load_experiment  # noqa: E402
@@ -38,17 +37,6 @@ VARIANTS = {  # name: (train.backbone_precision, NHWC backbone input)
     "float32, NHWC input": ("float32", True),
     "bfloat16 autocast": ("bfloat16", False),
 }
-
-
-def cpu_name() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return platform.processor() or "unknown CPU"
-    for line in out.splitlines():
-        if line.startswith("Model name:"):
-            return line.split(":", 1)[1].strip()
-    return "unknown CPU"
 
 
 def main() -> int:
