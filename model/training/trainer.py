@@ -125,10 +125,10 @@ class Trainer:
         if precision not in BACKBONE_PRECISIONS:
             raise TrainingError(f"unknown train.backbone_precision {precision!r}; use one of "
                                 f"{BACKBONE_PRECISIONS}")
-        if precision != "float32" and not isinstance(self.model, UHMR):
-            raise TrainingError(f"train.backbone_precision {precision!r} needs a UHMR model")
         if isinstance(self.model, UHMR):
             self.model.train_autocast = torch.bfloat16 if precision == "bfloat16" else None
+        elif precision != "float32":
+            raise TrainingError(f"train.backbone_precision {precision!r} needs a UHMR model")
         self.critic: Discriminator | None = None
         self.prior: PosePrior | None = None
         if config.loss.adversarial > 0:
