@@ -1,5 +1,6 @@
 # The shipped demo model (model/assets/uhmr_demo.safetensors, run E): U-HMR trained from scratch
-# on the project's synthetic renders, on this 2-core CPU (99 min here). README, section
+# on the project's synthetic renders, on a 2-core Intel Xeon with AMX (99 min of training clock;
+# a 2-core AVX2-only AMD EPYC took 2.6-3.6x longer per step: check the log's pace). README, section
 # "Training and evaluation", has the results. Data (lighter clutter: configs/synth_demo.json):
 #   uhmr synth --config configs/synth_demo.json --out data/synth/easy_train --num-samples 6000 --views 8 8 --seed 21
 #   uhmr synth --config configs/synth_demo.json --out data/synth/easy_val --num-samples 200 --views 8 8 --seed 22
