@@ -3,6 +3,7 @@
 # (fused AdamW from step 0; run E spent 10400 steps on the slower AdamW loop). On a 2-core AVX2
 # machine a step takes 400-550 ms, too slow for the 2-hour budget: check "min to go" in the log
 # after a few hundred steps. Data: configs/demo_g.yaml's three training sets and easy_val.
+# Root-orientation weight 1.0 instead of run E's 0.2 (pilots, README section "The demo model").
 # Training (add --resume to continue after an interruption; resume is exact):
 #   nohup nice uhmr train --config configs/demo_h.yaml --out runs/demo_h --threads 2 --no-progress &
 model:
@@ -14,7 +15,7 @@ model:
 loss:  # U-HMR's mean reductions; the keypoint weights are the paper's; no adversarial prior
   keypoints_3d: 0.05
   keypoints_2d: 0.01
-  global_orient: 0.2  # paper 0.001: 200x; each view's root orientation is not fused, weight it
+  global_orient: 1.0  # paper 0.001; run E 0.2; 1.0 won a 5500-step pilot (README, demo model)
   body_pose: 0.05  # paper 0.001 (pilots: -8% MPJPE, -16% PA-MPJPE after 150 steps)
   betas: 0.005  # paper 0.0005
   adversarial: 0.0
