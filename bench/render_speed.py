@@ -56,20 +56,20 @@ def _scene(size: int, count: int, seed: int = 0):  # type: ignore[no-untyped-def
     from model.data.crop import square_box
     from model.data.poses import sample_pose
     from model.data.rig import sample_cameras
-    from model.data.synthetic import SynthAssets, _forward, _person_box
+    from model.data.synthetic import SynthAssets, person_box, pose_body
 
     torch.set_num_threads(1)
     assets = SynthAssets.from_body(load_default_body())
     config = SynthConfig()
     rng = np.random.default_rng(seed)
-    rest = _forward(assets.body, np.zeros(10), np.tile(np.eye(3), (23, 1, 1)), np.eye(3))
+    rest = pose_body(assets.body, np.zeros(10), np.tile(np.eye(3), (23, 1, 1)), np.eye(3))
     pose = sample_pose(rng, config.pose, rest["joints"])
-    verts = _forward(assets.body, np.zeros(10), pose.body_pose, pose.global_orient)["vertices"]
+    verts = pose_body(assets.body, np.zeros(10), pose.body_pose, pose.global_orient)["vertices"]
     center = (verts.min(0) + verts.max(0)) / 2
     views = []
     while len(views) < count:
         for cam in sample_cameras(rng, config.rig, center, verts[::29]):
-            t = square_box(_person_box(cam, verts).tolist(), size, expand=1.2)
+            t = square_box(person_box(cam, verts).tolist(), size, expand=1.2)
             k = np.vstack([t.matrix, [0, 0, 1]]) @ cam.k
             views.append((k, cam.rotation, cam.translation, random_lighting(rng, config.appearance),
                           random_background(rng, size, size)))

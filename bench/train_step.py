@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.machine import cpu_name  # noqa: E402
 from model.data.collate import MultiViewBatch, collate_multiview  # noqa: E402
-from model.training import support  # noqa: E402
+from model.training import builders  # noqa: E402
 from model.training.experiment import load_experiment  # noqa: E402
 from model.training.sampling import PlannedViews  # noqa: E402
 from model.training.trainer import Trainer  # noqa: E402
@@ -51,7 +51,7 @@ def main() -> int:
     torch.set_num_threads(args.threads)
 
     base = load_experiment(args.config)
-    data = support.open_dataset(args.data, base.model.image_size)
+    data = builders.open_dataset(args.data, base.model.image_size)
     with tempfile.TemporaryDirectory() as tmp:
         trainers = {}
         for i, (name, (precision, nhwc)) in enumerate(VARIANTS.items()):

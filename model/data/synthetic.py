@@ -75,15 +75,25 @@ class SynthAssets:
     @classmethod
     def from_body(cls, body: Any) -> "SynthAssets":
         faces = body.faces.cpu().numpy().astype(np.int32)
-        rest = _forward(body, np.zeros(body.num_betas), np.tile(np.eye(3), (23, 1, 1)), np.eye(3))
+        rest = pose_body(body, np.zeros(body.num_betas), np.tile(np.eye(3), (23, 1, 1)), np.eye(3))
         normals = vertex_normals(rest["vertices"], faces)
         weights = body.lbs_weights.cpu().numpy()
         return cls(body, faces, part_colors(weights, rest["vertices"], normals))
 
 
-def _forward(body: Any, betas: np.ndarray, body_pose: np.ndarray, global_orient: np.ndarray
-             ) -> dict[str, np.ndarray]:
-    """One body in model coordinates (transl=None) as float64 NumPy arrays."""
+def pose_body(body: Any, betas: np.ndarray, body_pose: np.ndarray, global_orient: np.ndarray
+              ) -> dict[str, np.ndarray]:
+    """One body in model coordinates (transl=None) as float64 NumPy arrays.
+
+    Args:
+        body: an `SMPL` (or any module with its forward).
+        betas: (num_betas,) shape coefficients.
+        body_pose: (23, 3, 3) rotation matrices.
+        global_orient: (3, 3) root rotation.
+
+    Returns:
+        ``vertices`` (M, 3), ``joints`` (24, 3) and ``h36m_joints`` (17, 3), metres.
+    """
     with torch.inference_mode():
         out = body(
             torch.as_tensor(betas, dtype=torch.float32)[None],
@@ -115,8 +125,13 @@ def _crop_transform(rng: np.random.Generator, config: SynthConfig, box: np.ndarr
     return CropTransform((float(center[0]), float(center[1])), side, config.crop_size)
 
 
-def _person_box(camera: Camera, vertices: np.ndarray) -> np.ndarray:
-    """Tight box (4,) of the projected mesh, clipped to the image, full-image pixels."""
+def person_box(camera: Camera, vertices: np.ndarray) -> np.ndarray:
+    """Tight box (4,) ``x1, y1, x2, y2`` of the projected mesh, clipped to the image, pixels.
+
+    Args:
+        camera: the view's camera.
+        vertices: (M, 3) the posed mesh in world coordinates, metres.
+    """
     uv, _ = camera.project(vertices)
     width, height = camera.image_size
     lo = np.clip(uv.min(axis=0), 0.0, [width - 1.0, height - 1.0])
@@ -144,9 +159,9 @@ def generate_sample(index: int, config: SynthConfig, assets: SynthAssets,
     rng = np.random.default_rng([config.seed, index])
     num_betas = int(assets.body.num_betas)
     betas = np.clip(rng.standard_normal(num_betas), -config.betas_clip, config.betas_clip)
-    rest = _forward(assets.body, betas, np.tile(np.eye(3), (23, 1, 1)), np.eye(3))
+    rest = pose_body(assets.body, betas, np.tile(np.eye(3), (23, 1, 1)), np.eye(3))
     pose = sample_pose(rng, config.pose, rest["joints"])
-    posed = _forward(assets.body, betas, pose.body_pose, pose.global_orient)
+    posed = pose_body(assets.body, betas, pose.body_pose, pose.global_orient)
     vertices, h36m, root = posed["vertices"], posed["h36m_joints"], posed["joints"][0]
     center = (vertices.min(axis=0) + vertices.max(axis=0)) / 2.0
     cameras = sample_cameras(rng, config.rig, center, vertices[::_FIT_STRIDE])
@@ -155,7 +170,7 @@ def generate_sample(index: int, config: SynthConfig, assets: SynthAssets,
     views: dict[str, list[np.ndarray]] = {name: [] for name in PER_VIEW_ARRAYS}
     crops, fulls = [], []
     for camera in cameras:
-        box = _person_box(camera, vertices)
+        box = person_box(camera, vertices)
         transform = _crop_transform(rng, config, box)
         if config.full_images:
             full = _view_image(rng, config, renderer, camera.k, camera.image_size, camera)

@@ -170,9 +170,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _eval_config(args: argparse.Namespace) -> EvalConfig:
     data: dict[str, Any] = {}
     if args.config is not None:
-        from model.training.experiment import _parse
+        from model.training.experiment import parse_yaml
 
-        data = _parse(args.config.read_text()) or {}
+        data = parse_yaml(args.config.read_text()) or {}
     if args.views:
         data["views"] = args.views
     if args.max_samples is not None:
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from model.evaluation.report import markdown_report, plot_views
-    from model.training.support import build_body, load_model, open_dataset
+    from model.training.builders import build_body, load_model, open_dataset
 
     config = _eval_config(args)
     if args.threads:

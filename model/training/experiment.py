@@ -32,7 +32,8 @@ _Loader.add_implicit_resolver(
 )
 
 
-def _parse(text: str) -> Any:
+def parse_yaml(text: str) -> Any:
+    """YAML (or JSON) text as Python objects; ``1e-4`` reads as a float, as in JSON."""
     return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
 
 
@@ -78,7 +79,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             node = node.setdefault(name, {})
             if not isinstance(node, dict):
                 raise ExperimentError(f"override {item!r}: {name} is not a section")
-        node[leaf] = _parse(raw)
+        node[leaf] = parse_yaml(raw)
     return out
 
 
@@ -90,7 +91,7 @@ def load_experiment(path: str | Path | None, overrides: list[str] | None = None
         p = Path(path)
         if not p.is_file():
             raise ExperimentError(f"experiment file {p} does not exist")
-        loaded = _parse(p.read_text())  # JSON is YAML
+        loaded = parse_yaml(p.read_text())  # JSON is YAML
         if loaded is not None and not isinstance(loaded, dict):
             raise ExperimentError(f"{p}: expected a mapping with model/loss/train sections")
         data = loaded or {}

@@ -1,9 +1,12 @@
-"""The trainer's plumbing: building parts from config, logs, checkpoints, validation."""
+"""The trainer's plumbing: the pose prior, logs, checkpoints, validation.
+
+The network, body and datasets are built by `model.training.builders`, which evaluation
+imports too; this module may import `model.evaluation` (validation), never the other way.
+"""
 
 import json
 import logging
 import os
-from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,35 +16,20 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
-from model.config import EvalConfig, TrainConfig, UHMRConfig
-from model.data.collate import MultiViewBatch, MultiViewSample
+from model.config import EvalConfig, TrainConfig
+from model.data.collate import MultiViewBatch
 from model.training.distributed import DistInfo, mean_over_ranks
 from model.training.experiment import ExperimentConfig, experiment_to_dict
 from model.training.prior import MocapPrior, PosePrior, synthetic_prior
-from model.training.sampling import MultiViewDataset, load_views
+from model.training.sampling import MultiViewDataset
 
 if TYPE_CHECKING:
     from model.body.smpl import SMPL
-    from model.networks.uhmr import UHMR
 
 logger = logging.getLogger(__name__)
 
 METRICS_FILE = "metrics.jsonl"
 _PRIOR_STREAM = 2  # seed-sequence id of the discriminator's real samples
-
-
-def build_model(config: UHMRConfig) -> nn.Module:
-    """A freshly initialised `UHMR`."""
-    from model.networks.uhmr import UHMR
-
-    return UHMR(config)
-
-
-def build_body(path: str) -> "SMPL":
-    """The body model at `path`, or the embedded default body for ""."""
-    from model.body.smpl import load_body_model
-
-    return load_body_model(path or None)
 
 
 def build_prior(mocap_path: str, body: "SMPL", seed: int) -> PosePrior:
@@ -54,63 +42,6 @@ def build_prior(mocap_path: str, body: "SMPL", seed: int) -> PosePrior:
     rest = body(zeros, eye.expand(1, 23, 3, 3), eye.expand(1, 3, 3)).joints[0]
     logger.info("drawing the discriminator's real poses from the synthetic pose prior")
     return synthetic_prior(rest.detach().cpu().double().numpy(), seed=seed)
-
-
-class ConcatMultiView:
-    """Several datasets end to end (``train_data: dir_a,dir_b``), keeping ``load_views``."""
-
-    def __init__(self, parts: list[MultiViewDataset]) -> None:
-        self.parts = parts
-        self._starts = np.cumsum([0] + [len(p) for p in parts])
-
-    def __len__(self) -> int:
-        return int(self._starts[-1])
-
-    def _locate(self, index: int) -> tuple[MultiViewDataset, int]:
-        if not 0 <= index < len(self):
-            raise IndexError(f"sample {index} out of range 0..{len(self) - 1}")
-        part = int(np.searchsorted(self._starts, index, side="right") - 1)
-        return self.parts[part], index - int(self._starts[part])
-
-    def num_views(self, index: int) -> int:
-        part, i = self._locate(index)
-        return part.num_views(i)
-
-    def __getitem__(self, index: int) -> MultiViewSample:
-        part, i = self._locate(index)
-        return part[i]
-
-    def load_views(self, index: int, views: list[int]) -> MultiViewSample:
-        part, i = self._locate(index)
-        return load_views(part, i, views)
-
-
-def open_dataset(path: str, image_size: int | None = None) -> MultiViewDataset:
-    """`uhmr synth` directories (comma-separated) as one dataset, crops at `image_size` px."""
-    from model.data.shards import SyntheticMultiView
-
-    parts: list[MultiViewDataset] = []
-    for item in (p.strip() for p in path.split(",") if p.strip()):
-        if not (Path(item) / "manifest.json").is_file():
-            raise FileNotFoundError(f"{item} is not a synthetic dataset (no manifest.json; "
-                                    f"make one with `uhmr synth --out {item}`)")
-        parts.append(SyntheticMultiView(item, image_size=image_size))
-    if not parts:
-        raise FileNotFoundError("no dataset directory given")
-    return parts[0] if len(parts) == 1 else ConcatMultiView(parts)
-
-
-def load_model(path: str | Path, official: bool = False) -> tuple["UHMR", dict[str, Any]]:
-    """A network and its metadata from our checkpoint format, or from an official release
-    (``checkpoint.pth.tar`` etc.; ResNet-50 or ViT-H picked from its keys)."""
-    if official:
-        from model.networks.official import load_official_checkpoint
-
-        return load_official_checkpoint(path), {"official": str(path)}
-    from model.networks.checkpoint import load_checkpoint
-
-    model, metadata = load_checkpoint(path)
-    return model, asdict(metadata)
 
 
 def save_model_checkpoint(path: Path, model: nn.Module, config: ExperimentConfig, step: int,

@@ -30,7 +30,7 @@ from model.data.collate import MultiViewBatch, MultiViewSample, collate_multivie
 from model.discriminator import Discriminator
 from model.losses import compute_losses
 from model.networks.uhmr import UHMR
-from model.training import support
+from model.training import builders, support
 from model.training.distributed import (
     DistInfo,
     barrier,
@@ -117,8 +117,8 @@ class Trainer:
         device = self.dist.device
 
         torch.manual_seed(self.tc.seed)  # the same initial weights on every rank
-        model = model if model is not None else support.build_model(config.model)
-        body = body if body is not None else support.build_body(self.tc.body_model)
+        model = model if model is not None else builders.build_model(config.model)
+        body = body if body is not None else builders.build_body(self.tc.body_model)
         self.model = model.to(device)
         self.body = body.to(device)
         precision = self.tc.backbone_precision
@@ -353,10 +353,10 @@ def run(args: argparse.Namespace) -> int:
     info = init_distributed(args.device)
     try:
         size = config.model.image_size
-        train_set = support.open_dataset(config.train.train_data, size)
+        train_set = builders.open_dataset(config.train.train_data, size)
         val_set: MultiViewDataset | None = None
         if config.train.val_data:
-            val_set = support.open_dataset(config.train.val_data, size)
+            val_set = builders.open_dataset(config.train.val_data, size)
         trainer = Trainer(config, args.out, train_set, val_set,
                           dist=info, resume=args.resume, progress=not args.no_progress)
         trainer.fit()
