@@ -135,26 +135,65 @@ def crop_image(
 ) -> np.ndarray:
     """Warp the box of a full image into the crop; parts outside the image get `border_value`.
 
+    Enlarging (zoom >= 1) is bilinear. Shrinking is anti-aliased: the box's region is first
+    area-averaged (``cv2.INTER_AREA``) to the crop's scale, then the small remaining similarity
+    (a scale within one pixel of 1 and the sub-pixel shift) is bilinear. Plain bilinear
+    shrinking would sample the image, not average it, and alias fine texture.
+
     Args:
         image: (H, W, 3) uint8 RGB full image.
         transform: the crop.
         border_value: constant for crop pixels outside the image, 0..255.
 
     Returns:
-        (S, S, 3) uint8 RGB crop, bilinear.
+        (S, S, 3) uint8 RGB crop.
     """
     import cv2  # not at module level: importing `model` must not import cv2
 
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or image.size == 0:
         raise CropError(
             f"crop_image needs an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}"
         )
     s = transform.output_size
+    matrix = transform.matrix
+    if transform.zoom < 1.0:
+        image, matrix = _area_reduce(image, transform)
     crop: np.ndarray = cv2.warpAffine(
-        image, transform.matrix, (s, s), flags=cv2.INTER_LINEAR,
+        image, matrix, (s, s), flags=cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_CONSTANT, borderValue=(border_value,) * 3,
     )
     return crop
+
+
+def _area_reduce(image: np.ndarray, transform: CropTransform) -> tuple[np.ndarray, np.ndarray]:
+    """The crop box's region (plus a margin) area-averaged to about the crop's scale.
+
+    Returns the reduced region and the (2, 3) affine from its pixels to crop pixels. A region
+    pixel i averages full-image pixels [x0 + i / f, x0 + (i + 1) / f) for the actual factor f,
+    so its centre is at full-image x = x0 + (i + 0.5) / f - 0.5.
+    """
+    import cv2
+
+    h, w = image.shape[:2]
+    k = transform.zoom
+    margin = 2.0 / k  # two crop pixels of context for the bilinear step
+    x1, y1, x2, y2 = transform.box_xyxy
+    ix1, iy1 = max(0, int(np.floor(x1 - margin))), max(0, int(np.floor(y1 - margin)))
+    ix2, iy2 = min(w, int(np.ceil(x2 + margin))), min(h, int(np.ceil(y2 + margin)))
+    if ix2 <= ix1 or iy2 <= iy1:  # the box misses the image: nothing but border
+        return image[:1, :1], np.array([[1.0, 0.0, -1e6], [0.0, 1.0, -1e6]])
+    region = image[iy1:iy2, ix1:ix2]
+    out_w = max(1, round((ix2 - ix1) * k))
+    out_h = max(1, round((iy2 - iy1) * k))
+    small = cv2.resize(region, (out_w, out_h), interpolation=cv2.INTER_AREA)
+    fx, fy = out_w / (ix2 - ix1), out_h / (iy2 - iy1)
+    m = transform.matrix  # full -> crop: u = k x + m[0, 2]
+    # full x of small pixel i: ix1 + (i + 0.5) / fx - 0.5
+    matrix = np.array([
+        [k / fx, 0.0, k * (ix1 + 0.5 / fx - 0.5) + m[0, 2]],
+        [0.0, k / fy, k * (iy1 + 0.5 / fy - 0.5) + m[1, 2]],
+    ])
+    return small, matrix
 
 
 def _affine(points: Points, zoom: float, offset: tuple[float, float]) -> Points:

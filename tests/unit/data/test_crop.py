@@ -77,6 +77,33 @@ def test_crop_places_image_content_where_points_to_crop_says() -> None:
     assert big_t.zoom == 4.0
 
 
+def test_shrinking_averages_instead_of_sampling() -> None:
+    # A one-pixel checkerboard read at zoom 1/4: bilinear sampling would give 0s and 255s,
+    # an anti-aliased reduction gives flat grey.
+    yy, xx = np.mgrid[:400, :400]
+    board = (((xx + yy) % 2) * 255).astype(np.uint8)
+    image = np.repeat(board[..., None], 3, axis=2)
+    crop = crop_image(image, CropTransform((200.3, 199.6), 256.0, 64))
+    assert crop.shape == (64, 64, 3)
+    assert abs(float(crop.mean()) - 127.5) < 2 and int(crop.max()) - int(crop.min()) <= 8
+
+
+def test_shrinking_keeps_content_where_points_to_crop_says() -> None:
+    image = np.zeros((300, 400, 3), np.uint8)
+    image[148:153, 98:103] = 255  # a 5x5 blob centred on x=100, y=150
+    t = CropTransform((130.7, 170.2), 200.0, 50)  # zoom 1/4, off-grid centre
+    crop = crop_image(image, t)[..., 0].astype(np.float64)
+    v, u = np.mgrid[:50, :50]
+    centroid = np.array([(u * crop).sum(), (v * crop).sum()]) / crop.sum()
+    np.testing.assert_allclose(centroid, points_to_crop(np.array([100.0, 150.0]), t), atol=0.1)
+
+
+def test_a_box_beside_the_image_gives_only_border() -> None:
+    image = np.full((40, 40, 3), 200, np.uint8)
+    crop = crop_image(image, CropTransform((500.0, 500.0), 100.0, 16), border_value=3)
+    assert (crop == 3).all()
+
+
 def test_box_partly_outside_is_padded_with_the_constant() -> None:
     image = np.random.default_rng(1).integers(1, 255, size=(60, 50, 3), dtype=np.uint8)
     t = CropTransform((0.0, 0.0), 40.0, 40)  # centred on the top-left corner, zoom 1
