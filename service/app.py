@@ -25,7 +25,7 @@ from fastapi import FastAPI  # noqa: E402
 from starlette.types import ASGIApp, Message, Receive, Scope, Send  # noqa: E402
 
 from service.batching import Batcher  # noqa: E402
-from service.errors import install_error_handlers  # noqa: E402
+from service.errors import RequestId, install_error_handlers  # noqa: E402
 from service.limits import BodySizeLimit  # noqa: E402
 from service.metrics import Metrics  # noqa: E402
 from service.routes import health, reconstruct  # noqa: E402
@@ -173,4 +173,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        paths=("/reconstruct",))
     app.add_middleware(RequestCounter, metrics=metrics)
     app.add_middleware(ArrivalTracker, batcher=state.batcher)
+    app.add_middleware(RequestId)  # outermost: every response, a 500 included, carries the id
     return app

@@ -1,5 +1,14 @@
-"""One error shape for every failure: ``{"error": {"code", "message", "field"}}``."""
+"""One error shape for every failure: ``{"error": {"code", "message", "field"}}``.
 
+`RequestId` (the outermost middleware) gives every request an id, echoed in ``X-Request-ID``,
+and turns any exception that escapes the app into a logged JSON 500 ``internal_error`` naming
+that id; the process and every other request carry on.
+"""
+
+import json
+import logging
+import re
+import uuid
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -7,6 +16,12 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.formparsers import MultiPartException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+logger = logging.getLogger("service")
+
+REQUEST_ID_HEADER = "X-Request-ID"
+_CLIENT_ID = re.compile(r"[A-Za-z0-9._:-]{1,64}")  # a client's own id is kept when it looks sane
 
 
 class ServiceError(Exception):
@@ -57,6 +72,84 @@ def _multipart_error(exc: MultiPartException) -> ServiceError:
     return ServiceError(400, "malformed_multipart", f"the multipart body is malformed: {text}")
 
 
+def validation_message(error: dict[str, Any]) -> tuple[str, str, str | None]:
+    """(code, message, field) for one of FastAPI's request-validation errors, in our words.
+
+    The field is written as the API documents it (``images[0]``, ``mesh``); pydantic's own
+    wording (``images.0``, ``<class 'str'>``) and the rejected input never reach the client.
+    """
+    loc = [p for p in error.get("loc", ()) if p not in ("body", "query", "header", "form")]
+    field = (str(loc[0]) + "".join(f"[{p}]" for p in loc[1:])) if loc else None
+    kind = str(error.get("type", ""))
+    name = field or "the request"
+    if kind == "missing":
+        if field == "images":
+            return "no_views", "send at least one image in the multipart field 'images'", field
+        return "missing_field", f"{name} is required", field
+    if field is not None and field.startswith("images"):
+        return ("validation_error",
+                f"{name} must be a file part (an uploaded image), not a text value", field)
+    if kind == "literal_error":
+        expected = str(error.get("ctx", {}).get("expected", ""))
+        return "validation_error", f"{name} must be one of {expected}", field
+    if kind.startswith("string"):
+        return "validation_error", f"{name} must be text", field
+    return "validation_error", f"{name} is not valid", field
+
+
+class RequestId:
+    """Outermost middleware: a request id for every HTTP request, and the last-resort 500.
+
+    The id is the client's ``X-Request-ID`` when it is 1-64 characters of ``[A-Za-z0-9._:-]``,
+    else a fresh uuid4 hex; it is in ``scope["state"]["request_id"]`` for the app and echoed in
+    the response's ``X-Request-ID``. An exception that escapes the app before the response has
+    started becomes a JSON 500 ``internal_error`` (logged with the id and the traceback).
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        request_id = ""
+        for name, value in scope.get("headers", []):
+            if name == b"x-request-id":
+                text = value.decode("latin-1")
+                if _CLIENT_ID.fullmatch(text):
+                    request_id = text
+        request_id = request_id or uuid.uuid4().hex
+        scope.setdefault("state", {})["request_id"] = request_id
+        header = (REQUEST_ID_HEADER.lower().encode(), request_id.encode())
+        started = False
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+                message = {**message, "headers": [*message.get("headers", []), header]}
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        except Exception:
+            logger.exception("request %s (%s %s) failed", request_id, scope.get("method"),
+                             scope.get("path"))
+            if started:  # too late for an error response: the connection is closed
+                return
+            body = json.dumps(error_body(
+                "internal_error",
+                f"the service failed on this request (request id {request_id}); it has been "
+                "logged, and the service keeps running")).encode()
+            await send_with_id({
+                "type": "http.response.start", "status": 500,
+                "headers": [(b"content-type", b"application/json"),
+                            (b"content-length", str(len(body)).encode())],
+            })
+            await send_with_id({"type": "http.response.body", "body": body})
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Map our errors, FastAPI's validation errors and Starlette's HTTP errors to one shape."""
 
@@ -67,12 +160,7 @@ def install_error_handlers(app: FastAPI) -> None:
     async def on_validation_error(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, RequestValidationError)
         first = exc.errors()[0] if exc.errors() else {}
-        loc = [str(p) for p in first.get("loc", ()) if p not in ("body", "query", "header")]
-        field = ".".join(loc) or None
-        message = str(first.get("msg", "invalid request"))
-        code = "missing_field" if first.get("type") == "missing" else "validation_error"
-        if field == "images" and code == "missing_field":
-            code, message = "no_views", "send at least one image in the multipart field 'images'"
+        code, message, field = validation_message(first)
         return JSONResponse(error_body(code, message, field), status_code=422)
 
     async def on_http_error(request: Request, exc: Exception) -> JSONResponse:

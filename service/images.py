@@ -1,114 +1,35 @@
-"""Image and box validation: sniff the format from bytes, cap pixels before decoding, decode
-with the EXIF orientation applied, and check boxes against the decoded image.
+"""The multipart fields in the service's terms: the ``boxes`` JSON field, and the mapping of
+the model's `InferenceError` codes (decode, image and box checks of `model.inference`) to HTTP.
 
-The filename and the part's Content-Type are never trusted. Pillow opens only the sniffed
-format (no other decoder gets the bytes) and reads the header lazily, so the pixel cap is
-checked before any pixel is decoded.
+Images are decoded and boxes checked against them by `Predictor.prepare_files`, the same path
+as `uhmr reconstruct`; this module only names the statuses.
 """
 
-import io
 import json
 import math
-import warnings
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
-from PIL import Image, ImageOps
+from typing import TYPE_CHECKING, Any
 
 from service.errors import ServiceError
 
-# magic bytes -> Pillow format name
-_JPEG = b"\xff\xd8\xff"
-_PNG = b"\x89PNG\r\n\x1a\n"
+if TYPE_CHECKING:
+    from model.inference import InferenceError
+
+# InferenceError.code -> HTTP status (anything else a view did wrong: 422)
+_STATUS = {
+    "unsupported_image_type": 415,
+    "image_too_large": 413,
+    "corrupt_image": 400,
+}
 
 
-def sniff_format(data: bytes) -> str | None:
-    """``"JPEG"``, ``"PNG"``, ``"WEBP"`` or None, from the first bytes only."""
-    if data.startswith(_JPEG):
-        return "JPEG"
-    if data.startswith(_PNG):
-        return "PNG"
-    if len(data) >= 12 and data[:4] == b"RIFF" and data[8:12] == b"WEBP":
-        return "WEBP"
-    return None
-
-
-@dataclass(frozen=True)
-class DecodedImage:
-    """A decoded view with the EXIF orientation applied.
-
-    ``pixels`` may be a reduced decode (JPEG DCT scaling, see `decode_image`); ``size`` is
-    always the full image's (W, H), the frame of boxes, cameras and keypoints.
-    """
-
-    pixels: np.ndarray  # (h, w, 3) uint8 RGB, h <= H and w <= W
-    format: str
-    size: tuple[int, int]  # (W, H) of the full-resolution image, EXIF orientation applied
-
-    @property
-    def reduced(self) -> bool:
-        return (int(self.pixels.shape[1]), int(self.pixels.shape[0])) != self.size
-
-
-_SWAPS_AXES = (5, 6, 7, 8)  # EXIF orientations that turn the image by 90 degrees
-
-
-def decode_image(
-    data: bytes,
-    field: str,
-    max_pixels: int,
-    reduction: Callable[[tuple[int, int]], float] | None = None,
-) -> DecodedImage:
-    """Validate and decode one uploaded image.
-
-    Args:
-        data: the file's bytes.
-        field: the form field, for error messages (``images[i]``).
-        max_pixels: cap on width x height, checked from the header before decoding.
-        reduction: given the full (W, H), the smallest scale the caller can use (0 < f <= 1);
-            a JPEG is then decoded at the smallest DCT scale (1/2, 1/4, 1/8) at or above it,
-            which is several times faster and smaller for large photos. PNG and WebP always
-            decode in full.
-
-    Raises:
-        ServiceError: 415 for anything that is not JPEG, PNG or WebP by its bytes; 413 above
-            `max_pixels`; 400 for truncated or corrupt files.
-    """
-    fmt = sniff_format(data)
-    if fmt is None:
-        raise ServiceError(415, "unsupported_image_type",
-                           "not a JPEG, PNG or WebP image (judged from its bytes)", field)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(io.BytesIO(data), formats=[fmt]) as im:
-                w, h = im.size
-                if w * h > max_pixels:
-                    raise ServiceError(
-                        413, "image_too_large",
-                        f"image is {w}x{h} = {w * h} pixels; the limit is {max_pixels}", field)
-                swap = im.getexif().get(0x0112, 1) in _SWAPS_AXES
-                full = (h, w) if swap else (w, h)
-                if fmt == "JPEG" and reduction is not None:
-                    f = min(1.0, max(float(reduction(full)), 1e-3))
-                    if f < 1.0:
-                        im.draft("RGB", (math.ceil(w * f), math.ceil(h * f)))
-                im.load()  # decode now: truncated data raises here
-                oriented = ImageOps.exif_transpose(im)
-                rgb = oriented.convert("RGB")
-    except ServiceError:
-        raise
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
-        raise ServiceError(413, "image_too_large", str(e), field) from e
-    except (OSError, SyntaxError, ValueError) as e:  # Pillow's "truncated", "broken data", ...
-        raise ServiceError(400, "corrupt_image",
-                           f"the {fmt} image could not be decoded: {e}", field) from e
-    pixels = np.asarray(rgb, dtype=np.uint8)
-    if pixels.ndim != 3 or pixels.shape[2] != 3 or min(pixels.shape[:2]) < 1:
-        raise ServiceError(400, "corrupt_image", "the image has no pixels", field)
-    return DecodedImage(np.ascontiguousarray(pixels), fmt, full)
+def view_error(e: "InferenceError") -> ServiceError:
+    """The model's refusal of a view as a service error naming the field."""
+    field = "images"
+    if e.part == "box":
+        field = "boxes" if e.view is None else f"boxes[{e.view}]"
+    elif e.view is not None:
+        field = f"images[{e.view}]"
+    return ServiceError(_STATUS.get(e.code, 422), e.code, e.message, field)
 
 
 Box = tuple[float, float, float, float]
@@ -147,7 +68,10 @@ def parse_boxes(text: str | None, num_images: int, max_bytes: int) -> list[Any] 
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in box)):
             raise ServiceError(422, "box_wrong_shape",
                                "a box is [x1, y1, x2, y2] (4 numbers) or null", field)
-        values = tuple(float(v) for v in box)
+        try:
+            values = tuple(float(v) for v in box)
+        except OverflowError:  # an integer too large for a float
+            values = (math.inf,)
         if not all(math.isfinite(v) for v in values):
             raise ServiceError(422, "box_not_finite", "box values must be finite", field)
         x1, y1, x2, y2 = values
@@ -160,13 +84,3 @@ def parse_boxes(text: str | None, num_images: int, max_bytes: int) -> list[Any] 
 
 def _reject_constant(name: str) -> float:
     raise ValueError(f"boxes contain {name}, which is not a finite number")
-
-
-def check_box(box: Box, size: tuple[int, int], field: str) -> None:
-    """A box must lie inside its image (pixels of the image as decoded, EXIF applied)."""
-    w, h = size
-    x1, y1, x2, y2 = box
-    if x1 < 0 or y1 < 0 or x2 > w or y2 > h:
-        raise ServiceError(
-            422, "box_outside_image",
-            f"box {list(box)} leaves the {w}x{h} image (EXIF orientation applied)", field)

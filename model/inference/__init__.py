@@ -2,6 +2,8 @@
 service uses, and the `uhmr reconstruct` subcommand (`add_arguments` / `run`)."""
 
 from model.inference.cli import add_arguments, run
+from model.inference.errors import InferenceError
+from model.inference.images import MIN_BOX_SIDE_PX, MIN_IMAGE_SIDE_PX, DecodedImage, decode_image
 from model.inference.loading import (
     DEMO_CHECKPOINT,
     RANDOM_WEIGHTS_WARNING,
@@ -18,7 +20,6 @@ from model.inference.outputs import (
 )
 from model.inference.predictor import (
     BOX_EXPAND,
-    InferenceError,
     Predictor,
     PreparedRequest,
     PreparedView,
@@ -27,8 +28,11 @@ from model.inference.predictor import (
 __all__ = [
     "BOX_EXPAND",
     "DEMO_CHECKPOINT",
+    "MIN_BOX_SIDE_PX",
+    "MIN_IMAGE_SIDE_PX",
     "RANDOM_WEIGHTS_WARNING",
     "CameraEstimate",
+    "DecodedImage",
     "InferenceError",
     "LoadedModel",
     "ModelLoadError",
@@ -38,6 +42,7 @@ __all__ = [
     "Reconstruction",
     "ViewReconstruction",
     "add_arguments",
+    "decode_image",
     "load_model",
     "parse_network_config",
     "reconstruction_to_dict",

@@ -15,10 +15,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from model.inference.errors import InferenceError
+from model.inference.images import decode_image
 from model.inference.outputs import Reconstruction, ViewReconstruction
 from model.inference.predictor import Predictor
 
 logger = logging.getLogger(__name__)
+
+MAX_PIXELS = 200_000_000  # a local file is trusted further than an upload; still a cap
 
 # H36M-17 bones (parent, child) for the overlay skeleton.
 H36M_BONES = ((0, 1), (1, 2), (2, 3), (0, 4), (4, 5), (5, 6), (0, 7), (7, 8), (8, 9), (9, 10),
@@ -45,14 +49,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="torch device")
     parser.add_argument("--no-detector", action="store_true",
                         help="use the full image, not the HOG detector, for views without a box")
-
-
-def read_image(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB with the EXIF orientation applied."""
-    from PIL import Image, ImageOps
-
-    with Image.open(path) as im:
-        return np.asarray(ImageOps.exif_transpose(im).convert("RGB"), dtype=np.uint8)
 
 
 def parse_boxes(text: str | None, count: int) -> list[list[float] | None] | None:
@@ -120,8 +116,8 @@ def run(args: argparse.Namespace) -> int:
     from model.export.glb import reconstruction_glb
     from model.inference.detection import HogPersonDetector
 
-    images = [read_image(p) for p in args.images]
-    boxes = parse_boxes(args.boxes, len(images))
+    files = [p.read_bytes() for p in args.images]
+    boxes = parse_boxes(args.boxes, len(files))
     predictor = Predictor.from_files(
         checkpoint=args.checkpoint,
         official_checkpoint=args.official_checkpoint,
@@ -130,7 +126,12 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         detector=None if args.no_detector else HogPersonDetector(),
     )
-    rec = predictor.predict(images, boxes)
+    try:  # the service's decode-and-crop path, so both give the same result for a file
+        rec = predictor.run([predictor.prepare_files(files, boxes, max_pixels=MAX_PIXELS)])[0]
+    except InferenceError as e:
+        where = "" if e.view is None else f"{args.images[e.view]}: "
+        raise SystemExit(f"{where}{e.message} ({e.code})") from e
+    images = [decode_image(data, MAX_PIXELS).pixels for data in files]  # full size, overlays
     out_dir: Path = args.out
     out_dir.mkdir(parents=True, exist_ok=True)
     params: dict[str, Any] = {

@@ -41,6 +41,8 @@ class HogPersonDetector:
         margin_y: fraction of the window height trimmed from top and bottom.
     """
 
+    WINDOW = (64, 128)  # (width, height) of the default people detector's window, pixels
+
     def __init__(self, max_side: int = 360, win_stride: int = 4, scale: float = 1.05,
                  border: int = 32, margin_x: float = 0.15, margin_y: float = 0.1) -> None:
         self.max_side = max_side
@@ -66,12 +68,19 @@ class HogPersonDetector:
         """Args: image (H, W, 3) uint8 RGB. Returns the box (x1, y1, x2, y2) px, or None."""
         import cv2
 
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            return None
         h, w = image.shape[:2]
-        s = min(1.0, self.max_side / max(h, w))
+        s = min(1.0, self.max_side / max(h, w, 1))
+        sw, sh = round(w * s), round(h * s)
+        b = self.border
+        # OpenCV's detectMultiScale crashes the process (SIGSEGV) on an image smaller than
+        # its window, and resize refuses a zero side: such images hold no findable person.
+        if min(sw, sh) < 1 or sw + 2 * b < self.WINDOW[0] or sh + 2 * b < self.WINDOW[1]:
+            return None
         small = image
         if s < 1.0:
-            small = cv2.resize(image, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
-        b = self.border
+            small = cv2.resize(image, (sw, sh), interpolation=cv2.INTER_AREA)
         small = cv2.copyMakeBorder(small, b, b, b, b, cv2.BORDER_REPLICATE)
         gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
         rects, weights = self._hog().detectMultiScale(  # type: ignore[attr-defined]

@@ -37,6 +37,8 @@ from model.geometry.camera import (
     project_to_crop,
 )
 from model.geometry.rotation import matrix_to_axis_angle
+from model.inference.errors import InferenceError
+from model.inference.images import MIN_BOX_SIDE_PX, MIN_IMAGE_SIDE_PX, decode_image
 from model.inference.loading import LoadedModel, load_model
 from model.inference.outputs import (
     Box,
@@ -70,10 +72,6 @@ def normalise_crop(crop: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
 
 
-class InferenceError(ValueError):
-    """A view that cannot be reconstructed (bad image array or box); the message says why."""
-
-
 @dataclass(frozen=True)
 class PreparedView:
     """One view after cropping: what the network reads plus what maps results back."""
@@ -96,14 +94,37 @@ class PreparedRequest:
         return len(self.views)
 
 
-def _as_box(box: Sequence[float], where: str) -> Box:
-    values = [float(v) for v in box]
+def _as_box(box: Sequence[float], view: int, where: str = "") -> Box:
+    try:
+        values = [float(v) for v in box]
+    except (TypeError, ValueError):
+        values = []
     if len(values) != 4 or not all(np.isfinite(values)):
-        raise InferenceError(f"{where}: a box is 4 finite numbers [x1, y1, x2, y2], got {box}")
+        raise InferenceError(f"a box{where} is 4 finite numbers [x1, y1, x2, y2], got {box}",
+                             "box_wrong_shape", view, "box")
     x1, y1, x2, y2 = values
     if not (x2 > x1 and y2 > y1):
-        raise InferenceError(f"{where}: box {values} needs x2 > x1 and y2 > y1")
+        raise InferenceError(f"box{where} {values} needs x2 > x1 and y2 > y1",
+                             "box_wrong_order", view, "box")
     return (x1, y1, x2, y2)
+
+
+def check_box(box: Box, size: tuple[int, int], view: int) -> None:
+    """A given box must lie inside its image and be at least `MIN_BOX_SIDE_PX` on each side.
+
+    Raises:
+        InferenceError: ``box_outside_image`` or ``box_too_small``.
+    """
+    w, h = size
+    x1, y1, x2, y2 = box
+    if x1 < 0 or y1 < 0 or x2 > w or y2 > h:
+        raise InferenceError(
+            f"box {list(box)} leaves the {w}x{h} image (EXIF orientation applied)",
+            "box_outside_image", view, "box")
+    if min(x2 - x1, y2 - y1) < MIN_BOX_SIDE_PX:
+        raise InferenceError(
+            f"box {list(box)} is {x2 - x1:g}x{y2 - y1:g} pixels; both sides must be at least "
+            f"{MIN_BOX_SIDE_PX}", "box_too_small", view, "box")
 
 
 def _box_to_full(box: Box, sx: float, sy: float, w: int, h: int) -> Box:
@@ -179,6 +200,43 @@ class Predictor:
             side = BOX_EXPAND * max(w, h)
         return min(1.0, self.input_size / max(side, 1.0))
 
+    def prepare_files(
+        self,
+        files: Sequence[bytes],
+        boxes: Sequence[Sequence[float] | None] | None = None,
+        max_pixels: int = 25_000_000,
+    ) -> PreparedRequest:
+        """Decode image files and `prepare` them: the one path of the service and the CLI.
+
+        Each JPEG is decoded at the smallest DCT scale its crop (or the detector) can use
+        (`decode_scale`); boxes and results stay in full-image pixels.
+
+        Args:
+            files: V encoded images (JPEG, PNG or WebP, judged from the bytes).
+            boxes: None, or V entries each [x1, y1, x2, y2] in full-image pixels (EXIF
+                orientation applied), or None to detect.
+            max_pixels: cap on each image's width x height, read from its header.
+
+        Raises:
+            InferenceError: the first bad view, with its code and index.
+        """
+        if boxes is not None and len(boxes) != len(files):
+            raise InferenceError(f"got {len(boxes)} boxes for {len(files)} images",
+                                 "boxes_wrong_count", None, "box")
+        images, sizes = [], []
+        for i, data in enumerate(files):
+            box = None if boxes is None else boxes[i]
+            if box is not None:
+                box = _as_box(box, i)
+
+            def scale(size: tuple[int, int], box: Box | None = box) -> float:
+                return self.decode_scale(size, box)
+
+            decoded = decode_image(data, max_pixels, reduction=scale, view=i)
+            images.append(decoded.pixels)
+            sizes.append(decoded.size)
+        return self.prepare(images, boxes, full_sizes=sizes)
+
     def prepare(
         self,
         images: Sequence[np.ndarray],
@@ -196,32 +254,45 @@ class Predictor:
 
         Returns:
             The prepared request.
+
+        Raises:
+            InferenceError: a bad image array or box (``image_too_small``,
+                ``box_outside_image``, ``box_too_small``, ...), naming the view.
         """
         if len(images) == 0:
-            raise InferenceError("a request needs at least one view")
+            raise InferenceError("a request needs at least one view", "no_views", None,
+                                 "request")
         if boxes is not None and len(boxes) != len(images):
-            raise InferenceError(f"got {len(boxes)} boxes for {len(images)} images")
+            raise InferenceError(f"got {len(boxes)} boxes for {len(images)} images",
+                                 "boxes_wrong_count", None, "box")
         if full_sizes is not None and len(full_sizes) != len(images):
-            raise InferenceError(f"got {len(full_sizes)} image sizes for {len(images)} images")
+            raise InferenceError(f"got {len(full_sizes)} image sizes for {len(images)} images",
+                                 "invalid_view", None, "request")
         views = []
         for i, image in enumerate(images):
             if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-                raise InferenceError(f"view {i}: need (H, W, 3) uint8 RGB, got {image.shape}")
+                raise InferenceError(f"need (H, W, 3) uint8 RGB, got {image.shape}",
+                                     "invalid_view", i)
             h_img, w_img = image.shape[:2]
             w, h = full_sizes[i] if full_sizes is not None else (w_img, h_img)
+            if min(w, h) < MIN_IMAGE_SIDE_PX or min(w_img, h_img) < 1:
+                raise InferenceError(f"image is {w}x{h} pixels; both sides must be at least "
+                                     f"{MIN_IMAGE_SIDE_PX}", "image_too_small", i)
             if w_img > w or h_img > h:
-                raise InferenceError(f"view {i}: image {w_img}x{h_img} is larger than {w}x{h}")
+                raise InferenceError(f"image {w_img}x{h_img} is larger than {w}x{h}",
+                                     "invalid_view", i)
             sx, sy = w_img / w, h_img / h  # decoded pixels per full-image pixel
             given = None if boxes is None else boxes[i]
             source: BoxSource
             if given is not None:
-                box, source = _as_box(given, f"view {i}"), "given"
+                box, source = _as_box(given, i), "given"
+                check_box(box, (w, h), i)
             else:
                 found = self.detector(image) if self.detector is not None else None
                 if found is not None:
-                    box = _box_to_full(_as_box(found, f"view {i} (detector)"), sx, sy, w, h)
+                    box = _box_to_full(_as_box(found, i, " (detector)"), sx, sy, w, h)
                     source = "detected"
-                else:
+                if found is None or min(box[2] - box[0], box[3] - box[1]) < 1.0:
                     box, source = (0.0, 0.0, float(w), float(h)), "full_image"
             transform = square_box(box, self.input_size, expand=BOX_EXPAND)
             crop_transform = transform

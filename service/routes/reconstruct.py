@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse, Response
 
 from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded, QueueFull
 from service.errors import ServiceError
-from service.images import Box, check_box, decode_image, parse_boxes
+from service.images import parse_boxes, view_error
 from service.schemas import ErrorResponse, ReconstructResponse
 from service.state import ServiceState, get_state, require_api_key
 
@@ -25,10 +25,12 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
         400: "malformed multipart, invalid JSON or a corrupt image",
         401: "API keys are configured and none was sent",
         413: "a file, the request, an image's pixels or the boxes field is too large",
+        406: "Accept: model/gltf-binary together with ?mesh=none",
         415: "a file that is not JPEG, PNG or WebP (judged from its bytes)",
-        422: "no views, too many views, or a bad box",
+        422: "no views, too many views, an image or box too small, or a bad box",
         429: "the queue is full; retry after Retry-After seconds",
-        500: "the batch this request ran in failed",
+        500: "the batch this request ran in failed, or an unexpected error (logged with the "
+             "request id of the X-Request-ID header)",
         503: "the model is still loading",
         504: "the deadline passed before the request was computed",
     }.items()
@@ -42,8 +44,9 @@ _ERRORS[200] = {
 def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None) -> "PreparedRequest":
     """Decode, validate and crop on a worker thread (never on the event loop).
 
-    Large JPEGs decode at a reduced DCT scale when the view's crop does not need every pixel
-    (`Predictor.decode_scale`); boxes and results stay in full-image pixels.
+    `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
+    reduced DCT scale when the view's crop does not need every pixel; boxes and results stay
+    in full-image pixels.
     """
     from model.inference import InferenceError
 
@@ -51,22 +54,10 @@ def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None) ->
     predictor = state.predictor
     assert predictor is not None
     boxes = parse_boxes(boxes_text, len(files), s.max_boxes_bytes)
-    images, sizes = [], []
-    for i, data in enumerate(files):
-        box = None if boxes is None else boxes[i]
-
-        def scale(size: tuple[int, int], box: Box | None = box) -> float:
-            return predictor.decode_scale(size, box)
-
-        decoded = decode_image(data, f"images[{i}]", s.max_image_pixels, reduction=scale)
-        if box is not None:
-            check_box(box, decoded.size, f"boxes[{i}]")
-        images.append(decoded.pixels)
-        sizes.append(decoded.size)
     try:
-        return predictor.prepare(images, boxes, full_sizes=sizes)
+        return predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels)
     except InferenceError as e:
-        raise ServiceError(422, "invalid_view", str(e), "images") from e
+        raise view_error(e) from e
 
 
 def _respond(state: ServiceState, rec: "Reconstruction", want_glb: bool,
@@ -109,6 +100,11 @@ async def reconstruct(
     if not state.ready or state.predictor is None:
         raise ServiceError(503, "not_ready", "the model is still loading; retry shortly",
                            headers={"Retry-After": str(s.retry_after_s)})
+    want_glb = accept is not None and GLB_MEDIA_TYPE in accept
+    if want_glb and mesh == "none":
+        raise ServiceError(406, "conflicting_options",
+                           f"Accept: {GLB_MEDIA_TYPE} asks for the mesh and ?mesh=none leaves it "
+                           "out; drop one of them", "mesh")
     if len(images) == 0:
         raise ServiceError(422, "no_views", "send at least one image in 'images'", "images")
     if len(images) > s.max_views:
@@ -148,7 +144,6 @@ async def reconstruct(
         raise ServiceError(503, "not_ready", str(e),
                            headers={"Retry-After": str(s.retry_after_s)}) from e
 
-    want_glb = accept is not None and GLB_MEDIA_TYPE in accept
     body, glb = await loop.run_in_executor(state.prepare_pool, _respond, state, rec, want_glb,
                                            mesh)
     total_ms = (time.monotonic() - start) * 1000.0

@@ -114,3 +114,51 @@ def live_server(app: Any, timeout_s: float = 60.0, wait_ready: bool = True) -> I
         server.should_exit = True
         thread.join(timeout=30)
         running_apps.pop(url, None)
+
+
+@contextmanager
+def server_process(env: dict[str, str], timeout_s: float = 120.0) -> Iterator[tuple[str, Any]]:
+    """`uvicorn service.app:create_app --factory` in a child process, as `make serve` runs it.
+
+    Yields (base URL, the Popen) once /ready answers 200; a native crash there shows as the
+    child's exit instead of taking the test run down. `env` adds ``UHMR_*`` settings.
+    """
+    import os
+    import subprocess
+    import sys
+
+    import httpx
+
+    import tempfile
+
+    port = free_port()
+    root = Path(__file__).resolve().parents[3]
+    log = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: a full pipe would block it
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
+         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
+        cwd=root, env={**os.environ, **env}, stdout=subprocess.DEVNULL, stderr=log)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            if proc.poll() is not None:
+                log.seek(0)
+                raise RuntimeError(f"the server exited with {proc.returncode}: {log.read()}")
+            try:
+                if httpx.get(url + "/ready", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("the server process did not become ready")
+            time.sleep(0.1)
+        yield url, proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
