@@ -1,0 +1,270 @@
+"""BlazePose on one image: person box, 33 keypoints and world landmarks, or None.
+
+Two LiteRT models from MediaPipe (`assets/`, Apache-2.0): the detector finds the person and
+two alignment keypoints that give a rotated region; the landmark model reads that region.
+With a box given, the detector is skipped and the region is the box's upright square.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model.keypoints.detector import (
+    INPUT_SIZE as DETECTOR_SIZE,
+)
+from model.keypoints.detector import (
+    decode_detections,
+    letterbox,
+    remove_letterbox,
+    ssd_anchors,
+    weighted_nms,
+)
+from model.keypoints.landmarks import (
+    INPUT_SIZE as LANDMARK_SIZE,
+)
+from model.keypoints.landmarks import (
+    Landmarks,
+    Roi,
+    crop_roi,
+    decode_landmarks,
+    roi_from_alignment,
+    roi_from_box,
+)
+from model.keypoints.runtime import DETECTOR_PATH, LANDMARK_PATH, TfliteModel
+
+Box = tuple[float, float, float, float]
+
+
+class KeypointInputError(ValueError):
+    """An image that is not (H, W, 3) uint8, or a box that is not four finite numbers."""
+
+
+@dataclass(frozen=True)
+class KeypointConfig:
+    """BlazePose settings; the thresholds are MediaPipe's (see `detector` and `landmarks`)."""
+
+    num_threads: int = 1  # CPU threads of each LiteRT interpreter (one interpreter per thread)
+    min_detection_score: float = 0.5  # detector sigmoid score to keep an anchor
+    min_pose_score: float = 0.5  # landmark model's pose flag below which there is no person
+    min_image_side: int = 32  # pixels; a smaller side (a 1x1 image, a 1x3000 strip) gives None
+    max_aspect: float = 8.0  # longer / shorter side above which the image gives None
+    tile_search: bool = True  # when the whole image shows nobody, search half-size tiles
+    box_roi_scale: float = 1.37  # landmark region side / a given box's longer side (measured:
+    # the detector's region over the true box, median on renders; assets/JOINT_MAP.md)
+    box_margin: tuple[float, float, float, float] = (0.037, 0.087, 0.036, 0.028)
+    # the person box is the keypoints' box grown by these fractions of its larger extent
+    # (left, top, right, bottom): the keypoints are joints, the box holds the surface (the
+    # medians measured on renders, assets/JOINT_MAP.md)
+    min_keypoint_presence: float = 0.5  # keypoints below this presence do not shape the box
+
+
+@dataclass(frozen=True)
+class PoseResult:
+    """One person in one image.
+
+    Attributes:
+        box: x1, y1, x2, y2 of the person, full-image pixels, clipped to the image.
+        score: the landmark model's pose flag in [0, 1] (how sure it is the region holds a
+            person); comparable with or without a given box.
+        detector_score: the detector's sigmoid score, or None when a box was given.
+        keypoints: (33, 2) float32 x, y, full-image pixels (BlazePose order, see
+            `joint_map.BLAZEPOSE_NAMES`).
+        visibility: (33,) float32 in (0, 1): the point is in view and not occluded.
+        presence: (33,) float32 in (0, 1): the point is inside the image.
+        world_landmarks: (33, 3) float32 metres, origin between the hips, x right, y down
+            in the image's orientation, z away from the camera.
+        roi: the region the landmark model read.
+    """
+
+    box: Box
+    score: float
+    detector_score: float | None
+    keypoints: np.ndarray
+    visibility: np.ndarray
+    presence: np.ndarray
+    world_landmarks: np.ndarray
+    roi: Roi
+
+
+def _check_image(image: np.ndarray) -> None:
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3:
+        shape = getattr(image, "shape", None)
+        raise KeypointInputError(f"expected an (H, W, 3) RGB image, got shape {shape}")
+    if image.dtype != np.uint8:
+        raise KeypointInputError(f"expected a uint8 image, got {image.dtype}")
+
+
+class BlazePose:
+    """Person box and 2D/3D keypoints from MediaPipe's BlazePose (full) on LiteRT.
+
+    Thread-safe: each thread that calls it gets its own pair of interpreters.
+
+    Args:
+        config: thresholds and sizes.
+        detector_path: the detector's .tflite file.
+        landmark_path: the landmark model's .tflite file.
+    """
+
+    def __init__(self, config: KeypointConfig | None = None,
+                 detector_path: str | Path = DETECTOR_PATH,
+                 landmark_path: str | Path = LANDMARK_PATH) -> None:
+        self.config = config or KeypointConfig()
+        self.detector = TfliteModel(detector_path, self.config.num_threads)
+        self.landmark_model = TfliteModel(landmark_path, self.config.num_threads)
+        self.anchors = ssd_anchors()
+
+    def _usable(self, height: int, width: int) -> bool:
+        c = self.config
+        lo, hi = min(height, width), max(height, width)
+        return lo >= c.min_image_side and hi <= c.max_aspect * lo
+
+    def _detect_once(self, image: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The best detection's alignment keypoints (4, 2) in the image's pixels, and score."""
+        h, w = image.shape[:2]
+        tensor, padding = letterbox(image, DETECTOR_SIZE)
+        raw_boxes, raw_scores = self.detector(tensor)[:2]
+        scores, boxes, keypoints = decode_detections(raw_boxes[0], raw_scores[0], self.anchors,
+                                                     self.config.min_detection_score)
+        detections = weighted_nms(scores, boxes, keypoints)
+        if not detections:
+            return None
+        best = remove_letterbox(detections[0], padding, w, h)
+        return best.keypoints, best.score
+
+    def _tiles(self, height: int, width: int) -> list[tuple[int, int, int]]:
+        """Square tiles (x0, y0, side) of half the longer side, overlapping by half."""
+        side = max(height, width) // 2
+        side = min(side, height, width)
+        if side < self.config.min_image_side:
+            return []
+
+        def starts(extent: int) -> list[int]:
+            n = int(np.ceil(max(extent - side, 0) / (side / 2))) + 1
+            return sorted({round(v) for v in np.linspace(0, extent - side, n)})
+
+        return [(x, y, side) for y in starts(height) for x in starts(width)]
+
+    def detect(self, image: np.ndarray) -> tuple[Roi, float] | None:
+        """Run the detector alone.
+
+        The detector reads the whole image letterboxed to 224 px, where a person under about
+        a quarter of the image height is too small for it; when it finds nobody and
+        `config.tile_search` is on, it reads overlapping square tiles of half the longer side
+        (9 for a square image) and keeps the best detection.
+
+        Args:
+            image: (H, W, 3) uint8 RGB.
+
+        Returns:
+            The best detection's landmark region and its score, or None.
+        """
+        _check_image(image)
+        h, w = image.shape[:2]
+        if not self._usable(h, w):
+            return None
+        found = self._detect_once(image)
+        if found is None and self.config.tile_search:
+            for x0, y0, side in self._tiles(h, w):
+                tile = self._detect_once(image[y0:y0 + side, x0:x0 + side])
+                if tile is not None and (found is None or tile[1] > found[1]):
+                    found = (tile[0] + np.array([x0, y0]), tile[1])
+        if found is None:
+            return None
+        keypoints, score = found
+        roi = roi_from_alignment(keypoints[0], keypoints[1])
+        if not (np.isfinite(roi.size) and roi.size >= 2.0):
+            return None
+        return roi, score
+
+    def landmarks(self, image: np.ndarray, roi: Roi) -> Landmarks:
+        """Run the landmark model on one region.
+
+        Args:
+            image: (H, W, 3) uint8 RGB.
+            roi: the region.
+        """
+        return decode_landmarks(self.landmark_model(crop_roi(image, roi, LANDMARK_SIZE)), roi,
+                                LANDMARK_SIZE)
+
+    def _box_from_keypoints(self, lm: Landmarks, width: int, height: int) -> Box | None:
+        keep = lm.presence >= self.config.min_keypoint_presence
+        points = lm.keypoints[keep] if keep.sum() >= 2 else lm.keypoints
+        lo, hi = points.min(axis=0).astype(np.float64), points.max(axis=0).astype(np.float64)
+        extent = max(float(hi[1] - lo[1]), float(hi[0] - lo[0]), 1.0)
+        ml, mt, mr, mb = self.config.box_margin
+        x1 = max(0.0, lo[0] - ml * extent)
+        y1 = max(0.0, lo[1] - mt * extent)
+        x2 = min(float(width), hi[0] + mr * extent)
+        y2 = min(float(height), hi[1] + mb * extent)
+        if x2 - x1 < 2.0 or y2 - y1 < 2.0:
+            return None
+        return (float(x1), float(y1), float(x2), float(y2))
+
+    def __call__(self, image: np.ndarray, box: Box | None = None) -> PoseResult | None:
+        """One person's keypoints.
+
+        Args:
+            image: (H, W, 3) uint8 RGB.
+            box: optional x1, y1, x2, y2 of the person, pixels; when given the detector is
+                skipped and the landmark model reads the box's upright square.
+
+        Returns:
+            The person, or None when there is none (also for images too small or too
+            elongated to read, and for boxes with no area inside the image).
+
+        Raises:
+            KeypointInputError: the image is not (H, W, 3) uint8, or the box is not four
+                finite numbers.
+        """
+        _check_image(image)
+        h, w = image.shape[:2]
+        if not self._usable(h, w):
+            return None
+        detector_score: float | None = None
+        if box is None:
+            found = self.detect(image)
+            if found is None:
+                return None
+            roi, detector_score = found
+        else:
+            roi_or_none = self._roi_from_user_box(box, w, h)
+            if roi_or_none is None:
+                return None
+            roi = roi_or_none
+        lm = self.landmarks(image, roi)
+        if not (lm.score >= self.config.min_pose_score and np.isfinite(lm.keypoints).all()):
+            return None
+        person = self._box_from_keypoints(lm, w, h)
+        if person is None:
+            return None
+        return PoseResult(box=person, score=lm.score, detector_score=detector_score,
+                          keypoints=lm.keypoints, visibility=lm.visibility,
+                          presence=lm.presence, world_landmarks=lm.world, roi=roi)
+
+    def _roi_from_user_box(self, box: Box, width: int, height: int) -> Roi | None:
+        try:
+            x1, y1, x2, y2 = (float(v) for v in box)
+        except (TypeError, ValueError) as exc:
+            raise KeypointInputError(f"a box is four numbers x1, y1, x2, y2, got {box!r}") from exc
+        if not all(np.isfinite([x1, y1, x2, y2])):
+            raise KeypointInputError(f"the box {box!r} has a non-finite coordinate")
+        x1, x2 = max(0.0, min(x1, x2)), min(float(width), max(x1, x2))
+        y1, y2 = max(0.0, min(y1, y2)), min(float(height), max(y1, y2))
+        if x2 - x1 < 2.0 or y2 - y1 < 2.0:
+            return None
+        return roi_from_box((x1, y1, x2, y2), self.config.box_roi_scale)
+
+    def person_box(self, image: np.ndarray) -> Box | None:
+        """The person box alone: a drop-in `model.inference.detection.PersonDetector`.
+
+        Args:
+            image: (H, W, 3) uint8 RGB.
+
+        Returns:
+            x1, y1, x2, y2 in pixels, or None when nobody is found.
+        """
+        result = self(image)
+        return None if result is None else result.box
