@@ -9,6 +9,15 @@ n-view subsets are nested: the 4-view input contains the 2-view input. Every vie
 scored against its own camera's ground truth (reference §7). Writes ``metrics.json``,
 ``report.md`` (one Markdown table per dataset) and ``views.png`` (error vs number of views).
 
+``--official`` reads ``--checkpoint`` as an official U-HMR release file, and
+``--official-config`` names the official experiment YAML it was trained with:
+
+    uhmr eval --official --checkpoint model_best.pth.tar \\
+        --official-config experiments/h36m/resnet50_pos.yaml \\
+        --data test=data/synth/test --out runs/eval
+
+Without the YAML the released ResNet-50 / ViT-H sizes are assumed (`model.networks.official`).
+
 ``--oracle root`` replaces each view's predicted root orientation by the ground truth, and
 ``--oracle body`` the shared body pose and shape: a diagnostic that splits the error between
 the per-view camera head (CPE) and the fused body (AVF). Oracle reports are not results.
@@ -149,6 +158,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a checkpoint in our format (or --official for release files)")
     parser.add_argument("--official", action="store_true",
                         help="read --checkpoint as an official U-HMR release file")
+    parser.add_argument("--official-config", type=Path, default=None, metavar="YAML",
+                        help="with --official: the official experiment YAML the release was "
+                             "trained with (experiments/<dataset>/<name>.yaml); default: the "
+                             "released ResNet-50 or ViT-H sizes, picked from the file's keys")
     parser.add_argument("--data", action="append", required=True, metavar="[NAME=]DIR",
                         help="a dataset directory (repeatable), optionally named")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
@@ -197,7 +210,7 @@ def _run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     device = torch.device("cuda" if args.device == "cuda" or (
         args.device == "auto" and torch.cuda.is_available()) else "cpu")
-    model, meta = load_model(args.checkpoint, args.official)
+    model, meta = load_model(args.checkpoint, args.official, args.official_config)
     model.to(device)
     body = build_body(args.body_model).to(device)
     results: dict[str, dict[int, dict[str, float]]] = {}

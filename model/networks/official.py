@@ -4,8 +4,16 @@ The official runner saves ``checkpoint.pth.tar`` / ``model_best.pth.tar`` as
 ``{"epoch", "state_dict", "perf", "optimizer"}`` and ``final_state.pth.tar`` as a bare state
 dict, with keys ``backbone.*``, ``smpl_head.*``, ``smpl.*`` and, in adversarial runs,
 ``discriminator.*`` (reference §8). Supported: the transformer-decoder head (variant (d)) on
-the ResNet-50 and the ViT-H backbones (`official_resnet50_config`,
-`official_vit_huge_config`), or any other sizes of that architecture given as a config.
+the ResNet-50 and the ViT-H backbones. The network's sizes come from the official experiment
+YAML the file was trained with (`model.networks.official_config`), from a `UHMRConfig`, or,
+given neither, from the released presets (`official_resnet50_config`,
+`official_vit_huge_config`) picked by the backbone's keys.
+
+The tensors fix every width and depth, but not how an attention width splits into heads:
+``to_q`` is ``(heads*dim_head, dim)``, so 2 x 32 and 4 x 16 heads load the same tensors and
+compute different functions (likewise ``IEF_ITERS`` and the focal length leave no tensor).
+So a file whose sizes are not a released preset is refused unless the YAML (or a config)
+says what it is, and the YAML's split is the one used.
 
 Every ``backbone.*`` and ``smpl_head.*`` tensor must land in the model, with its shape, or the
 load fails with the lists of missing, unexpected and mis-shaped keys. Only ``smpl.*`` (our body
@@ -25,11 +33,15 @@ import torch
 
 from model.config import UHMRConfig, official_resnet50_config, official_vit_huge_config
 from model.networks.errors import CheckpointError
+from model.networks.official_config import load_official_config, official_config_from_dict
 from model.networks.uhmr import UHMR
 
 logger = logging.getLogger(__name__)
 
 SKIPPED_PREFIXES = ("smpl.", "discriminator.")
+# What describes an official file's network: our config, an official experiment YAML (its path
+# or its mapping), or None for the released presets.
+OfficialConfigSource = UHMRConfig | str | Path | Mapping[str, Any] | None
 
 # (official, ours) name templates; {i} is a layer index, {p} a parameter name.
 _RULES: tuple[tuple[str, str], ...] = (
@@ -206,7 +218,11 @@ def read_official_file(path: str | Path) -> dict[str, torch.Tensor]:
 
 
 def official_config_for(state_dict: Mapping[str, torch.Tensor]) -> UHMRConfig:
-    """The official configuration (ViT-H or ResNet-50) a state dict comes from."""
+    """The released configuration (ViT-H or ResNet-50) a state dict's backbone keys point to.
+
+    Only the keys are read: a file with other sizes fails the shape check later, and one with
+    another attention split of the same width (module docstring) is indistinguishable.
+    """
     if "backbone.patch_embed.proj.weight" in state_dict:
         return official_vit_huge_config()
     if "backbone.conv1.weight" in state_dict:
@@ -215,25 +231,41 @@ def official_config_for(state_dict: Mapping[str, torch.Tensor]) -> UHMRConfig:
                           "an official U-HMR checkpoint?")
 
 
-def load_official_checkpoint(path: str | Path, config: UHMRConfig | None = None) -> UHMR:
+def resolve_official_config(config: OfficialConfigSource) -> UHMRConfig | None:
+    """A `UHMRConfig` from an official experiment YAML (path or mapping), or `config` as is.
+
+    Raises:
+        OfficialConfigError: a YAML value this project does not implement (names the key).
+    """
+    if config is None or isinstance(config, UHMRConfig):
+        return config
+    if isinstance(config, str | Path):
+        return load_official_config(config)
+    return official_config_from_dict(config)
+
+
+def load_official_checkpoint(path: str | Path, config: OfficialConfigSource = None) -> UHMR:
     """Build a `UHMR` from an official release file.
 
     Args:
         path: ``checkpoint.pth.tar``, ``model_best.pth.tar`` or ``final_state.pth.tar``.
-        config: the network's sizes; None picks the official ViT-H or ResNet-50 config from
-            the backbone keys.
+        config: the official experiment YAML the file was trained with (a path, e.g.
+            ``experiments/h36m/resnet50_pos.yaml``, or its mapping), a `UHMRConfig`, or None
+            for the released ViT-H / ResNet-50 sizes, picked from the backbone keys.
 
     Returns:
         The model in eval mode, float32, on the CPU.
 
     Raises:
+        OfficialConfigError: a YAML value this project does not implement (names the key).
         CheckpointError: unreadable file, or tensors that do not fit (all listed).
     """
-    return model_from_official_state_dict(read_official_file(path), config)
+    resolved = resolve_official_config(config)  # a bad YAML fails before the file is read
+    return model_from_official_state_dict(read_official_file(path), resolved)
 
 
 def model_from_official_state_dict(state: Mapping[str, torch.Tensor],
-                                   config: UHMRConfig | None = None) -> UHMR:
+                                   config: OfficialConfigSource = None) -> UHMR:
     """Build a `UHMR` around an official state dict (official names), without copying it.
 
     Args:
@@ -243,11 +275,24 @@ def model_from_official_state_dict(state: Mapping[str, torch.Tensor],
     Returns:
         The model in eval mode, float32; its tensors are the state dict's own (cast to float32
         where they were not).
+
+    Raises:
+        OfficialConfigError, CheckpointError: as in `load_official_checkpoint`.
     """
-    config = config if config is not None else official_config_for(state)
+    resolved = resolve_official_config(config)
+    preset = resolved is None
+    resolved = official_config_for(state) if resolved is None else resolved
     with torch.device("meta"):  # no initialisation: every tensor comes from the file
-        model = UHMR(config)
-    mapping = check_official_shapes(model, {k: tuple(v.shape) for k, v in state.items()})
+        model = UHMR(resolved)
+    try:
+        mapping = check_official_shapes(model, {k: tuple(v.shape) for k, v in state.items()})
+    except CheckpointError as exc:
+        if not preset:
+            raise
+        raise CheckpointError(
+            f"{exc}. These are not the released {resolved.backbone.kind} sizes: pass the "
+            f"official experiment YAML the file was trained with (config=..., "
+            f"`uhmr eval --official-config`)") from exc
     ours = {target: state[key] for key, target in mapping.items()}
     ours = {k: v.float() if v.is_floating_point() else v for k, v in ours.items()}
     model.load_state_dict(ours, strict=True, assign=True)

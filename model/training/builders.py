@@ -79,13 +79,33 @@ def open_dataset(path: str, image_size: int | None = None) -> MultiViewDataset:
     return parts[0] if len(parts) == 1 else ConcatMultiView(parts)
 
 
-def load_model(path: str | Path, official: bool = False) -> tuple["UHMR", dict[str, Any]]:
-    """A network and its metadata from our checkpoint format, or from an official release
-    (``checkpoint.pth.tar`` etc.; ResNet-50 or ViT-H picked from its keys)."""
+def load_model(path: str | Path, official: bool = False,
+               official_config: str | Path | None = None) -> tuple["UHMR", dict[str, Any]]:
+    """A network and its metadata from our checkpoint format or from an official release.
+
+    Args:
+        path: our ``.safetensors`` checkpoint, or with `official` an official release file
+            (``checkpoint.pth.tar``, ``model_best.pth.tar``, ``final_state.pth.tar``).
+        official: read `path` as an official release file.
+        official_config: the official experiment YAML the release was trained with
+            (``experiments/<dataset>/<name>.yaml``); None picks the released ResNet-50 or
+            ViT-H sizes from the file's keys. Only with `official`.
+
+    Raises:
+        CheckpointError: unreadable file, or tensors that do not fit.
+        OfficialConfigError: a YAML value this project does not implement (names the key).
+        ValueError: `official_config` without `official`.
+    """
     if official:
         from model.networks.official import load_official_checkpoint
 
-        return load_official_checkpoint(path), {"official": str(path)}
+        meta: dict[str, Any] = {"official": str(path)}
+        if official_config is not None:
+            meta["official_config"] = str(official_config)
+        return load_official_checkpoint(path, official_config), meta
+    if official_config is not None:
+        raise ValueError("an official experiment YAML goes with an official checkpoint only; "
+                         "our checkpoints carry their own config")
     from model.networks.checkpoint import load_checkpoint
 
     model, metadata = load_checkpoint(path)
