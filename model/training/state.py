@@ -2,8 +2,10 @@
 
 One file per run directory, ``state.pt``, rewritten atomically every ``checkpoint_every`` steps:
 model, discriminator, both optimisers, the scheduler, the step (which is also the data position,
-see `model.training.sampling`), the best validation score, and the RNG states of Python, NumPy
-and torch (CPU, and CUDA per rank). Loaded with ``weights_only=True``.
+see `model.training.sampling`), the best validation score, the RNG states of Python, NumPy
+and torch (CPU, and CUDA per rank), and the network's config as JSON: a state dict alone
+cannot tell 2 x 32 attention heads from 4 x 16 (same tensor shapes), so a resume compares the
+configs (`config_changes`). Loaded with ``weights_only=True``.
 """
 
 import os
@@ -66,3 +68,20 @@ def load_state(path: str | Path, map_location: torch.device | str = "cpu") -> di
     """Read a file written by `save_state`."""
     out: dict[str, Any] = torch.load(path, map_location=map_location, weights_only=True)
     return out
+
+
+def config_changes(saved: Any, current: Any, prefix: str = "") -> list[str]:
+    """``field: saved -> current`` for every leaf where two JSON-like configs differ."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        out = []
+        for key in sorted(set(saved) | set(current)):
+            name = f"{prefix}{key}"
+            if key not in saved or key not in current:
+                out.append(f"{name}: {saved.get(key, '(absent)')!r} -> "
+                           f"{current.get(key, '(absent)')!r}")
+            else:
+                out += config_changes(saved[key], current[key], f"{name}.")
+        return out
+    if saved != current:
+        return [f"{prefix.rstrip('.')}: {saved!r} -> {current!r}"]
+    return []

@@ -9,11 +9,14 @@ A run directory holds ``metrics.jsonl`` (one JSON object per log or validation l
 format (`model.networks.checkpoint`), plus ``experiment.json``.
 
 Resuming (``--resume``) continues bit for bit: the data order and view choices are a function
-of the step (`model.training.sampling`) and the state stores optimisers, scheduler and RNGs.
+of the step (`model.training.sampling`) and the state stores optimisers, scheduler and RNGs,
+and the network's config: resuming with another network (even one with the same tensor
+shapes) is refused.
 ``batch_size`` counts samples over all ranks, so K ranks see the same batches as one.
 """
 
 import argparse
+import json
 import logging
 import math
 import time
@@ -25,7 +28,7 @@ from torch import nn
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 
-from model.config import BACKBONE_PRECISIONS, TrainConfig
+from model.config import BACKBONE_PRECISIONS, TrainConfig, to_dict
 from model.data.collate import MultiViewBatch, MultiViewSample, collate_multiview
 from model.discriminator import Discriminator
 from model.losses import compute_losses
@@ -47,7 +50,14 @@ from model.training.sampling import (
     StepPlanner,
     view_counts_of,
 )
-from model.training.state import STATE_FILE, capture_rng, load_state, restore_rng, save_state
+from model.training.state import (
+    STATE_FILE,
+    capture_rng,
+    config_changes,
+    load_state,
+    restore_rng,
+    save_state,
+)
 
 if TYPE_CHECKING:
     from model.body.smpl import SMPL
@@ -291,6 +301,7 @@ class Trainer:
             "train_time_s": self.train_time_s,
             "world_size": self.dist.world_size,
             "model": self.model.state_dict(),
+            "model_config": json.dumps(to_dict(self.config.model)),
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "rng": rngs,
@@ -309,6 +320,13 @@ class Trainer:
             logger.warning("resuming a %d-rank run on %d ranks: the data order is kept, "
                            "the per-rank dropout streams are not", state["world_size"],
                            self.dist.world_size)
+        if "model_config" in state:  # states written before it was stored cannot be checked
+            changes = config_changes(json.loads(state["model_config"]),
+                                     json.loads(json.dumps(to_dict(self.config.model))))
+            if changes:
+                raise TrainingError(f"--resume: {path} holds another network ("
+                                    f"{'; '.join(changes)}); resume with the run's own "
+                                    f"{self.out_dir / 'experiment.json'}")
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
