@@ -144,6 +144,8 @@ def read_official_yaml(path: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(file.read_text())
     except FileNotFoundError as exc:
         raise OfficialConfigError("", f"no such official experiment YAML: {file}") from exc
+    except OSError as exc:
+        raise OfficialConfigError("", f"cannot read {file}: {exc}") from exc
     except yaml.YAMLError as exc:
         raise OfficialConfigError("", f"{file} is not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
@@ -209,7 +211,8 @@ def official_config_from_dict(data: Mapping[str, Any], source: str = "") -> UHMR
         source: the file name for messages ("" for none).
 
     Returns:
-        The network the official code builds from `data` (module docstring: the key table).
+        The network the official code builds from `data` (the module docstring lists
+        which key sets which field).
 
     Raises:
         OfficialConfigError: a missing key or a value this project does not implement; the
