@@ -20,8 +20,9 @@ test: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/pytest -q
 
+# Under service.supervise: a server that dies (a native crash) is started again.
 serve: $(STAMP)
-	$(BIN)/uvicorn service.app:create_app --factory --host $(HOST) --port $(PORT)
+	$(BIN)/python -m service.supervise $(BIN)/uvicorn service.app:create_app --factory --host $(HOST) --port $(PORT)
 
 # Builds the CPU image with podman, runs it and sends one /reconstruct (docker/verify.sh).
 # Needs rootful podman; kept out of `make test`.

@@ -90,5 +90,6 @@ HEALTHCHECK --interval=10s --timeout=5s --start-period=120s --retries=3 \
 
 ENTRYPOINT ["/usr/local/bin/uhmr-entrypoint"]
 # One process: the dynamic batcher's queue lives in one process, so scale out by replicas
-# (docker-compose.yml profile "scale"), never by --workers.
-CMD ["uvicorn", "service.app:create_app", "--factory", "--host", "0.0.0.0", "--port", "8000", "--workers", "1"]
+# (docker-compose.yml profile "scale"), never by --workers. service.supervise starts the server
+# again should it die (a native crash); compose's restart policy covers the supervisor itself.
+CMD ["python", "-m", "service.supervise", "uvicorn", "service.app:create_app", "--factory", "--host", "0.0.0.0", "--port", "8000", "--workers", "1"]

@@ -2,13 +2,19 @@
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 
 from service.app import create_app
 from service.settings import Settings
-from tests.integration.service.support import TINY_NETWORK, live_server, write_tiny_body
+from tests.integration.service.support import (
+    TINY_NETWORK,
+    live_server,
+    server_process,
+    write_tiny_body,
+)
 
 API_KEY = "test-key-123"
 
@@ -61,3 +67,13 @@ def client(server: str) -> Iterator[httpx.Client]:
     headers = {"Authorization": f"Bearer {API_KEY}"}
     with httpx.Client(base_url=server, headers=headers, timeout=60) as c:
         yield c
+
+
+@pytest.fixture(scope="session")
+def child_server(tiny_body: Path) -> Iterator[tuple[str, Any]]:
+    """(URL, Popen) of a server in its own process, HOG on, no API key: for inputs that once
+    crashed the process, and for the fuzzer (a native crash shows as the child's exit)."""
+    env = {"UHMR_SMPL_FILE": str(tiny_body), "UHMR_NETWORK_CONFIG": TINY_NETWORK,
+           "UHMR_TORCH_THREADS": "1", "UHMR_DETECTOR": "true"}
+    with server_process(env) as running:
+        yield running

@@ -117,11 +117,13 @@ def live_server(app: Any, timeout_s: float = 60.0, wait_ready: bool = True) -> I
 
 
 @contextmanager
-def server_process(env: dict[str, str], timeout_s: float = 120.0) -> Iterator[tuple[str, Any]]:
-    """`uvicorn service.app:create_app --factory` in a child process, as `make serve` runs it.
+def server_process(env: dict[str, str], timeout_s: float = 120.0,
+                   supervised: bool = False) -> Iterator[tuple[str, Any]]:
+    """`uvicorn service.app:create_app --factory` in a child process.
 
     Yields (base URL, the Popen) once /ready answers 200; a native crash there shows as the
-    child's exit instead of taking the test run down. `env` adds ``UHMR_*`` settings.
+    child's exit instead of taking the test run down. `env` adds ``UHMR_*`` settings;
+    `supervised` runs it under `service.supervise`, as `make serve` does.
     """
     import os
     import subprocess
@@ -134,10 +136,12 @@ def server_process(env: dict[str, str], timeout_s: float = 120.0) -> Iterator[tu
     port = free_port()
     root = Path(__file__).resolve().parents[3]
     log = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: a full pipe would block it
+    command = [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
+               "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"]
+    if supervised:
+        command = [sys.executable, "-m", "service.supervise", *command]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
-         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=root, env={**os.environ, **env}, stdout=subprocess.DEVNULL, stderr=log)
+        command, cwd=root, env={**os.environ, **env}, stdout=subprocess.DEVNULL, stderr=log)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + timeout_s
     try:

@@ -6,7 +6,6 @@ import io
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,18 +15,9 @@ import pytest
 from PIL import Image
 
 from tests.integration.service.conftest import API_KEY
-from tests.integration.service.support import TINY_NETWORK, person_image, server_process
+from tests.integration.service.support import TINY_NETWORK, person_image
 
 ROOT = Path(__file__).resolve().parents[3]
-
-
-@pytest.fixture(scope="module")
-def child_server(tiny_body: Path) -> Iterator[tuple[str, Any]]:
-    """A server process with the HOG detector on (the views below come without boxes)."""
-    env = {"UHMR_SMPL_FILE": str(tiny_body), "UHMR_NETWORK_CONFIG": TINY_NETWORK,
-           "UHMR_TORCH_THREADS": "1", "UHMR_DETECTOR": "true"}
-    with server_process(env) as running:
-        yield running
 
 
 def _encode(image: Image.Image, fmt: str, **kw: Any) -> bytes:

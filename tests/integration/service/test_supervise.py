@@ -1,0 +1,46 @@
+"""Containment in depth: a server killed by a signal (as a native crash would) is started
+again by `service.supervise` and becomes ready; SIGTERM stops both without a restart."""
+
+import signal
+import time
+from pathlib import Path
+
+import httpx
+import psutil
+
+from tests.integration.service.support import TINY_NETWORK, server_process
+
+
+def _server_pid(supervisor_pid: int) -> int:
+    children = psutil.Process(supervisor_pid).children()
+    assert len(children) == 1, children
+    return int(children[0].pid)
+
+
+def test_a_killed_server_comes_back_and_is_ready_again(tiny_body: Path) -> None:
+    env = {"UHMR_SMPL_FILE": str(tiny_body), "UHMR_NETWORK_CONFIG": TINY_NETWORK,
+           "UHMR_TORCH_THREADS": "1"}
+    with server_process(env, supervised=True) as (url, supervisor):
+        first = _server_pid(supervisor.pid)
+        psutil.Process(first).send_signal(signal.SIGKILL)  # what a SIGSEGV does to requests
+        deadline = time.monotonic() + 90
+        second = None
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(url + "/ready", timeout=2).status_code == 200:
+                    second = _server_pid(supervisor.pid)
+                    if second != first:
+                        break
+            except httpx.TransportError:
+                pass
+            time.sleep(0.2)
+        assert second is not None and second != first, "the server did not come back"
+        assert supervisor.poll() is None
+        files = [("images", ("v.jpg", (Path(__file__).parents[2] / "fixtures" / "service"
+                                       / "synthetic_view0.jpg").read_bytes(), "image/jpeg"))]
+        r = httpx.post(url + "/reconstruct", files=files, params={"mesh": "none"}, timeout=60)
+        assert r.status_code == 200, r.text
+
+        supervisor.send_signal(signal.SIGTERM)
+        assert supervisor.wait(timeout=30) == 0
+        assert not psutil.pid_exists(second) or psutil.Process(second).status() == "zombie"
