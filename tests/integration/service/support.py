@@ -128,10 +128,9 @@ def server_process(env: dict[str, str], timeout_s: float = 120.0,
     import os
     import subprocess
     import sys
+    import tempfile
 
     import httpx
-
-    import tempfile
 
     port = free_port()
     root = Path(__file__).resolve().parents[3]
