@@ -36,6 +36,8 @@ from model.keypoints.landmarks import (
 from model.keypoints.runtime import DETECTOR_PATH, LANDMARK_PATH, TfliteModel
 
 Box = tuple[float, float, float, float]
+# BlazePose landmark indices used for the crown (joint_map.BLAZEPOSE_NAMES)
+_LEFT_EYE, _RIGHT_EYE, _MOUTH_LEFT, _MOUTH_RIGHT = 2, 5, 9, 10
 
 
 class KeypointInputError(ValueError):
@@ -58,7 +60,6 @@ class KeypointConfig:
     # the person box is the keypoints' box grown by these fractions of its larger extent
     # (left, top, right, bottom): the keypoints are joints, the box holds the surface (the
     # medians measured on renders, assets/JOINT_MAP.md)
-    min_keypoint_presence: float = 0.5  # keypoints below this presence do not shape the box
 
 
 @dataclass(frozen=True)
@@ -190,13 +191,22 @@ class BlazePose:
                                 LANDMARK_SIZE)
 
     def _box_from_keypoints(self, lm: Landmarks, width: int, height: int) -> Box | None:
-        keep = lm.presence >= self.config.min_keypoint_presence
-        points = lm.keypoints[keep] if keep.sum() >= 2 else lm.keypoints
-        lo, hi = points.min(axis=0).astype(np.float64), points.max(axis=0).astype(np.float64)
+        """The person box: the keypoints' box grown by `box_margin`, its top raised to the
+        crown estimated from the face, clipped to the image.
+
+        All 33 points count, also those predicted outside the image (a person cut by the
+        frame reaches its edge). The crown is 2 x the eyes-to-mouth distance above the eyes
+        (the eyes sit about halfway down the head).
+        """
+        points = lm.keypoints.astype(np.float64)
+        lo, hi = points.min(axis=0), points.max(axis=0)
         extent = max(float(hi[1] - lo[1]), float(hi[0] - lo[0]), 1.0)
         ml, mt, mr, mb = self.config.box_margin
+        eyes = points[[_LEFT_EYE, _RIGHT_EYE]].mean(axis=0)
+        mouth = points[[_MOUTH_LEFT, _MOUTH_RIGHT]].mean(axis=0)
+        crown = eyes[1] - 2.0 * float(np.linalg.norm(eyes - mouth))
         x1 = max(0.0, lo[0] - ml * extent)
-        y1 = max(0.0, lo[1] - mt * extent)
+        y1 = max(0.0, min(lo[1] - mt * extent, crown))
         x2 = min(float(width), hi[0] + mr * extent)
         y2 = min(float(height), hi[1] + mb * extent)
         if x2 - x1 < 2.0 or y2 - y1 < 2.0:

@@ -183,11 +183,10 @@ def box_statistics(data: dict[str, np.ndarray]) -> str:
     keypoints' box height) and `box_roi_scale` (detector region side / true box longer side).
     """
     found = data["found"]
-    kp, pres, gt = data["keypoints"][found], data["presence"][found], data["gt_box"][found]
+    kp, gt = data["keypoints"][found], data["gt_box"][found]
     margins, ratios = [], []
-    for points, p, box in zip(kp, pres, gt, strict=True):
-        pts = points[p >= 0.5] if (p >= 0.5).sum() >= 2 else points
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
+    for points, box in zip(kp, gt, strict=True):
+        lo, hi = points.min(axis=0), points.max(axis=0)
         extent = max(hi[1] - lo[1], hi[0] - lo[0], 1.0)
         margins.append([(lo[0] - box[0]) / extent, (lo[1] - box[1]) / extent,
                         (box[2] - hi[0]) / extent, (box[3] - hi[1]) / extent])
