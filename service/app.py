@@ -24,6 +24,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from fastapi import FastAPI  # noqa: E402
 from starlette.types import ASGIApp, Message, Receive, Scope, Send  # noqa: E402
 
+from service.admission import Admission, AdmissionMiddleware  # noqa: E402
 from service.batching import Batcher  # noqa: E402
 from service.errors import RequestId, install_error_handlers  # noqa: E402
 from service.limits import BodySizeLimit  # noqa: E402
@@ -173,5 +174,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        paths=("/reconstruct",))
     app.add_middleware(RequestCounter, metrics=metrics)
     app.add_middleware(ArrivalTracker, batcher=state.batcher)
+    app.add_middleware(AdmissionMiddleware, admission=Admission(
+        max_requests=settings.max_inflight_requests, max_views=settings.max_inflight_views,
+        max_bytes=settings.max_inflight_bytes, timeout_s=settings.request_timeout_s,
+        retry_after_s=settings.retry_after_s, metrics=metrics))
     app.add_middleware(RequestId)  # outermost: every response, a 500 included, carries the id
     return app

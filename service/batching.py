@@ -173,6 +173,8 @@ class Batcher(Generic[P, R]):
             computed = job.state != "queued"
             self._drop(job)
             self.metrics.rejections.labels(reason="deadline").inc()
+            if computed:
+                self.metrics.late_results.inc()
             raise DeadlineExceeded(computed) from None
         except asyncio.CancelledError:  # the client went away
             self._drop(job)
@@ -225,6 +227,7 @@ class Batcher(Generic[P, R]):
                 self._queue.popleft()
                 self._queued_views -= job.views
                 job.state = "done"
+                self.metrics.expired.labels(stage="compute", reason="deadline").inc()
                 if not job.future.done():
                     job.future.set_exception(DeadlineExceeded(computed=False))
                 continue
@@ -255,6 +258,7 @@ class Batcher(Generic[P, R]):
                 self.metrics.queue_wait.observe(start - job.enqueued)
             self.metrics.batch_views.observe(views)
             self.metrics.batch_requests.observe(len(batch))
+            self.metrics.running_views.set(views)
             try:
                 results = await loop.run_in_executor(
                     self._executor, self.run_batch, [j.payload for j in batch]
@@ -263,6 +267,7 @@ class Batcher(Generic[P, R]):
                     raise RuntimeError(f"run_batch returned {len(results)} results for "
                                        f"{len(batch)} requests")
             except Exception as e:
+                self.metrics.running_views.set(0)
                 compute = time.monotonic() - start
                 self.metrics.compute.observe(compute)
                 self.metrics.batch_failures.inc()
@@ -272,6 +277,7 @@ class Batcher(Generic[P, R]):
                     if not job.future.done():
                         job.future.set_exception(BatchFailed(f"{type(e).__name__}: {e}"))
                 continue
+            self.metrics.running_views.set(0)
             compute = time.monotonic() - start
             self.metrics.compute.observe(compute)
             for job, result in zip(batch, results, strict=True):

@@ -42,3 +42,20 @@ class Metrics:
                                          buckets=_LATENCY_BUCKETS, registry=r)
         self.batch_failures = Counter("uhmr_batch_failures", "forward passes that raised",
                                       registry=r)
+        # admission (service.admission): work in flight from first byte to answer
+        self.inflight = Gauge("uhmr_inflight_requests_by_stage",
+                              "admitted requests by stage (receiving, decoding, queued, "
+                              "responding)", ["stage"], registry=r)
+        self.inflight_requests = Gauge("uhmr_inflight_requests", "admitted requests in flight",
+                                       registry=r)
+        self.inflight_views = Gauge("uhmr_inflight_views", "views of the requests in flight",
+                                    registry=r)
+        self.inflight_bytes = Gauge("uhmr_inflight_bytes", "request bytes in flight",
+                                    registry=r)
+        self.running_views = Gauge("uhmr_running_views", "views in the forward pass now running",
+                                   registry=r)
+        self.expired = Counter("uhmr_expired", "requests dropped before a stage because their "
+                               "deadline passed or their client left", ["stage", "reason"],
+                               registry=r)
+        self.late_results = Counter("uhmr_late_results", "requests whose batch finished after "
+                                    "their deadline (computed, answered 504)", registry=r)

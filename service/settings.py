@@ -52,8 +52,18 @@ class Settings(BaseSettings):
         description="how long the oldest queued request waits for companions being decoded")
     max_queued_views: int = Field(
         default=256, ge=1, description="views waiting in the queue; beyond it 429 at once")
+    max_inflight_requests: int = Field(
+        default=64, ge=1, description="requests admitted at once, from first byte to answer; "
+                                      "beyond it 429 before the body is read")
+    max_inflight_views: int = Field(
+        default=256, ge=1, description="views of the admitted requests; beyond it 429 before "
+                                       "decoding")
+    max_inflight_bytes: int = Field(
+        default=256 * MIB, ge=1, description="request bytes admitted at once (Content-Length, "
+                                             "then as received); beyond it 429")
     request_timeout_s: float = Field(
-        default=60.0, gt=0, description="deadline per request; still queued after it -> 504")
+        default=60.0, gt=0, description="deadline per request from its first byte; no stage "
+                                        "starts after it, and the answer is 504")
     retry_after_s: int = Field(default=1, ge=0, description="Retry-After of 429 and 503")
     prepare_threads: int = Field(
         default=2, ge=1, description="threads decoding and cropping images")

@@ -18,7 +18,7 @@ with J0 SMPL's root joint; as a rigid body-to-camera map that is ``X_cam = R_v X
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -205,6 +205,7 @@ class Predictor:
         files: Sequence[bytes],
         boxes: Sequence[Sequence[float] | None] | None = None,
         max_pixels: int = 25_000_000,
+        before_view: Callable[[str], None] | None = None,
     ) -> PreparedRequest:
         """Decode image files and `prepare` them: the one path of the service and the CLI.
 
@@ -216,6 +217,8 @@ class Predictor:
             boxes: None, or V entries each [x1, y1, x2, y2] in full-image pixels (EXIF
                 orientation applied), or None to detect.
             max_pixels: cap on each image's width x height, read from its header.
+            before_view: called with ``"decoding"`` / ``"detection"`` before each view's step
+                (`prepare` too); it may raise to stop (the service: the deadline passed).
 
         Raises:
             InferenceError: the first bad view, with its code and index.
@@ -232,16 +235,19 @@ class Predictor:
             def scale(size: tuple[int, int], box: Box | None = box) -> float:
                 return self.decode_scale(size, box)
 
+            if before_view is not None:
+                before_view("decoding")
             decoded = decode_image(data, max_pixels, reduction=scale, view=i)
             images.append(decoded.pixels)
             sizes.append(decoded.size)
-        return self.prepare(images, boxes, full_sizes=sizes)
+        return self.prepare(images, boxes, full_sizes=sizes, before_view=before_view)
 
     def prepare(
         self,
         images: Sequence[np.ndarray],
         boxes: Sequence[Sequence[float] | None] | None = None,
         full_sizes: Sequence[tuple[int, int]] | None = None,
+        before_view: Callable[[str], None] | None = None,
     ) -> PreparedRequest:
         """Choose each view's box (given, detected or the full image) and crop it.
 
@@ -251,6 +257,8 @@ class Predictor:
             full_sizes: per view the full image's (W, H) when `images` are reduced decodes
                 (e.g. JPEG DCT scaling, see `decode_scale`); None when they are full size.
                 Boxes, cameras and keypoints always refer to the full image.
+            before_view: called with ``"detection"`` before each view's box is detected and
+                cropped; it may raise to stop.
 
         Returns:
             The prepared request.
@@ -282,6 +290,8 @@ class Predictor:
                 raise InferenceError(f"image {w_img}x{h_img} is larger than {w}x{h}",
                                      "invalid_view", i)
             sx, sy = w_img / w, h_img / h  # decoded pixels per full-image pixel
+            if before_view is not None:
+                before_view("detection")
             given = None if boxes is None else boxes[i]
             source: BoxSource
             if given is not None:

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
+from service.admission import Expired, Ticket
 from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded, QueueFull
 from service.errors import ServiceError
 from service.images import parse_boxes, view_error
@@ -28,11 +29,12 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
         406: "Accept: model/gltf-binary together with ?mesh=none",
         415: "a file that is not JPEG, PNG or WebP (judged from its bytes)",
         422: "no views, too many views, an image or box too small, or a bad box",
-        429: "the queue is full; retry after Retry-After seconds",
+        429: "the service is at capacity (requests, views or bytes in flight, or the queue); "
+             "retry after Retry-After seconds",
         500: "the batch this request ran in failed, or an unexpected error (logged with the "
              "request id of the X-Request-ID header)",
         503: "the model is still loading",
-        504: "the deadline passed before the request was computed",
+        504: "the request's deadline (from its first byte) passed before it was answered",
     }.items()
 }
 _ERRORS[200] = {
@@ -41,21 +43,26 @@ _ERRORS[200] = {
 }
 
 
-def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None) -> "PreparedRequest":
+def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None,
+             ticket: Ticket) -> "PreparedRequest":
     """Decode, validate and crop on a worker thread (never on the event loop).
 
     `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
     reduced DCT scale when the view's crop does not need every pixel; boxes and results stay
-    in full-image pixels.
+    in full-image pixels. The ticket is checked before every view's decoding and detection: a
+    request whose deadline passed (or whose client left) while it waited for this thread is
+    not decoded at all.
     """
     from model.inference import InferenceError
 
     s = state.settings
     predictor = state.predictor
     assert predictor is not None
+    ticket.check("decoding")
     boxes = parse_boxes(boxes_text, len(files), s.max_boxes_bytes)
     try:
-        return predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels)
+        return predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels,
+                                       before_view=ticket.check)
     except InferenceError as e:
         raise view_error(e) from e
 
@@ -97,6 +104,7 @@ async def reconstruct(
     start = time.monotonic()
     state = get_state(request)
     s = state.settings
+    ticket: Ticket = request.state.ticket  # from the AdmissionMiddleware at the door
     if not state.ready or state.predictor is None:
         raise ServiceError(503, "not_ready", "the model is still loading; retry shortly",
                            headers={"Retry-After": str(s.retry_after_s)})
@@ -110,6 +118,7 @@ async def reconstruct(
     if len(images) > s.max_views:
         raise ServiceError(422, "too_many_views",
                            f"got {len(images)} images; the limit is {s.max_views}", "images")
+    ticket.add_views(len(images))  # 429 beyond the views in flight, before any decoding
     files = []
     for i, upload in enumerate(images):
         if upload.size is not None and upload.size > s.max_file_bytes:
@@ -126,17 +135,25 @@ async def reconstruct(
         files.append(data)
 
     loop = asyncio.get_running_loop()
-    prepared = await loop.run_in_executor(state.prepare_pool, _prepare, state, files, boxes)
-    remaining = s.request_timeout_s - (time.monotonic() - start)
     try:
-        rec, info = await state.batcher.submit(prepared, len(files), max(remaining, 1e-3),
+        ticket.check("decoding")
+        ticket.move("decoding")
+        prepared = await loop.run_in_executor(state.prepare_pool, _prepare, state, files,
+                                              boxes, ticket)
+        ticket.check("queue")
+        ticket.move("queued")
+        rec, info = await state.batcher.submit(prepared, len(files), ticket.remaining(),
                                                arrival=getattr(request.state, "arrival", None))
+    except Expired as e:
+        raise ServiceError(504, "deadline_exceeded",
+                           f"the request's deadline of {s.request_timeout_s:g} s passed before "
+                           f"{e.stage}") from e
     except QueueFull as e:
         raise ServiceError(429, "queue_full", f"the service is busy ({e}); retry later",
                            headers={"Retry-After": str(s.retry_after_s)}) from e
     except DeadlineExceeded as e:
         raise ServiceError(504, "deadline_exceeded",
-                           f"the request's deadline of {s.request_timeout_s} s passed "
+                           f"the request's deadline of {s.request_timeout_s:g} s passed "
                            f"{'during compute' if e.computed else 'in the queue'}") from e
     except BatchFailed as e:
         raise ServiceError(500, "inference_failed", f"the forward pass failed: {e}") from e
@@ -144,6 +161,7 @@ async def reconstruct(
         raise ServiceError(503, "not_ready", str(e),
                            headers={"Retry-After": str(s.retry_after_s)}) from e
 
+    ticket.move("responding")
     body, glb = await loop.run_in_executor(state.prepare_pool, _respond, state, rec, want_glb,
                                            mesh)
     total_ms = (time.monotonic() - start) * 1000.0

@@ -84,10 +84,10 @@ def _default(field: str) -> Any:
     return Settings.model_fields[field].default
 
 
-def test_cmd_runs_one_uvicorn_process_of_the_factory() -> None:
+def test_cmd_runs_one_supervised_uvicorn_process_of_the_factory() -> None:
     (cmd,) = _instructions("CMD")
-    argv = json.loads(cmd)  # exec form, so SIGTERM reaches uvicorn
-    assert argv[0] == "uvicorn"
+    argv = json.loads(cmd)  # exec form: SIGTERM reaches the supervisor, which forwards it
+    assert argv[:4] == ["python", "-m", "service.supervise", "uvicorn"]
     assert "service.app:create_app" in argv and "--factory" in argv
     assert argv[argv.index("--port") + 1] == str(CONTAINER_PORT)
     assert argv[argv.index("--workers") + 1] == "1"

@@ -1,0 +1,246 @@
+"""Admission and deadlines for POST /reconstruct, from the request's first byte to its answer.
+
+`AdmissionMiddleware` is the door. Before the body is read it refuses a request (429 with
+``Retry-After``) when the requests in flight, or their bytes (declared Content-Length, then
+what actually arrived), would pass the limits; the route refuses the views beyond
+``max_inflight_views`` once it knows how many a request carries, before decoding any. Every
+admitted request holds a `Ticket` until its answer has been sent: its stage (receiving,
+decoding, queued, responding), its bytes and views, and its deadline, which starts at the
+first byte. Each stage checks the deadline before spending work on it (`Ticket.check`); the
+batcher drops an expired request unstarted; and the middleware answers 504 at the deadline
+(plus `DEADLINE_MARGIN_S`) whatever the app is doing, cancelling what is left. A client that
+disconnects cancels its request the same way.
+"""
+
+import asyncio
+import json
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Literal
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.errors import ServiceError, error_body
+from service.metrics import Metrics
+
+Stage = Literal["receiving", "decoding", "queued", "responding"]
+STAGES: tuple[Stage, ...] = ("receiving", "decoding", "queued", "responding")
+DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at the latest
+
+
+class Expired(Exception):
+    """The request's deadline passed (504) or its client went away, before `stage`."""
+
+    def __init__(self, stage: str) -> None:
+        super().__init__(f"the deadline passed before {stage}")
+        self.stage = stage
+
+
+@dataclass(eq=False)
+class Ticket:
+    """One admitted request: what it holds and until when."""
+
+    admission: "Admission"
+    deadline: float  # time.monotonic() seconds
+    timeout_s: float
+    bytes: int = 0
+    views: int = 0
+    stage: Stage = "receiving"
+    cancelled: bool = False  # the client disconnected
+
+    def remaining(self) -> float:
+        return self.deadline - time.monotonic()
+
+    def expired(self) -> bool:
+        return self.cancelled or time.monotonic() >= self.deadline
+
+    def check(self, before: str) -> None:
+        """Raise `Expired` (and count it) when the request should not go on to `before`."""
+        if self.expired():
+            reason = "disconnected" if self.cancelled else "deadline"
+            self.admission.metrics.expired.labels(stage=before, reason=reason).inc()
+            raise Expired(before)
+
+    def move(self, stage: Stage) -> None:
+        self.admission.metrics.inflight.labels(stage=self.stage).dec()
+        self.stage = stage
+        self.admission.metrics.inflight.labels(stage=stage).inc()
+
+    def add_bytes(self, n: int) -> None:
+        self.admission.add_bytes(self, n)
+
+    def add_views(self, n: int) -> None:
+        """Count the request's views; 429 when they would pass the in-flight view limit."""
+        self.admission.add_views(self, n)
+
+
+@dataclass
+class Admission:
+    """The limits and counters of work in flight (one per app, on the event loop)."""
+
+    max_requests: int
+    max_views: int
+    max_bytes: int
+    timeout_s: float
+    retry_after_s: int
+    metrics: Metrics = field(default_factory=Metrics)
+
+    def __post_init__(self) -> None:
+        self.requests = 0
+        self.views = 0
+        self.bytes = 0
+
+    def _busy(self, message: str, reason: str) -> ServiceError:
+        self.metrics.rejections.labels(reason=reason).inc()
+        return ServiceError(429, "too_busy", f"the service is at capacity ({message}); "
+                            "retry after Retry-After seconds", None,
+                            headers={"Retry-After": str(self.retry_after_s)})
+
+    def refusal(self, declared_bytes: int) -> ServiceError | None:
+        """Why a new request cannot come in now, or None."""
+        if self.requests >= self.max_requests:
+            return self._busy(f"{self.requests} requests in flight, the limit is "
+                              f"{self.max_requests}", "inflight_requests")
+        if self.bytes > 0 and self.bytes + declared_bytes > self.max_bytes:
+            return self._busy(f"{self.bytes} bytes in flight, the limit is {self.max_bytes}",
+                              "inflight_bytes")
+        return None
+
+    @contextmanager
+    def admit(self, declared_bytes: int) -> Iterator[Ticket]:
+        now = time.monotonic()
+        ticket = Ticket(self, now + self.timeout_s, self.timeout_s)
+        self.requests += 1
+        self.metrics.inflight.labels(stage=ticket.stage).inc()
+        try:
+            self.add_bytes(ticket, declared_bytes)
+            yield ticket
+        finally:
+            self.requests -= 1
+            self.views -= ticket.views
+            self.bytes -= ticket.bytes
+            self.metrics.inflight.labels(stage=ticket.stage).dec()
+            self._update()
+
+    def add_bytes(self, ticket: Ticket, n: int) -> None:
+        self.bytes += n
+        ticket.bytes += n
+        self._update()
+
+    def add_views(self, ticket: Ticket, n: int) -> None:
+        if self.views > 0 and self.views + n > self.max_views:
+            raise self._busy(f"{self.views} views in flight, the limit is {self.max_views}",
+                             "inflight_views")
+        self.views += n
+        ticket.views += n
+        self._update()
+
+    def _update(self) -> None:
+        self.metrics.inflight_requests.set(self.requests)
+        self.metrics.inflight_views.set(self.views)
+        self.metrics.inflight_bytes.set(self.bytes)
+
+
+def _content_length(scope: Scope) -> int:
+    for name, value in scope.get("headers", []):
+        if name == b"content-length":
+            try:
+                return max(0, int(value))
+            except ValueError:
+                return 0
+    return 0
+
+
+async def _send_error(send: Send, exc: ServiceError) -> None:
+    body = json.dumps(error_body(exc.code, exc.message, exc.field)).encode()
+    headers = [(b"content-type", b"application/json"),
+               (b"content-length", str(len(body)).encode())]
+    headers += [(k.lower().encode(), v.encode()) for k, v in (exc.headers or {}).items()]
+    await send({"type": "http.response.start", "status": exc.status, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+class AdmissionMiddleware:
+    """The door of `path`: admission, the deadline and disconnects (see the module doc)."""
+
+    def __init__(self, app: ASGIApp, admission: Admission, path: str = "/reconstruct") -> None:
+        self.app = app
+        self.admission = admission
+        self.path = path
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != self.path:
+            await self.app(scope, receive, send)
+            return
+        declared = _content_length(scope)
+        refusal = self.admission.refusal(declared)
+        if refusal is not None:  # the body is never read
+            await _send_error(send, refusal)
+            return
+        with self.admission.admit(declared) as ticket:
+            scope.setdefault("state", {})["ticket"] = ticket
+            await self._serve(scope, receive, send, ticket, declared)
+
+    async def _serve(self, scope: Scope, receive: Receive, send: Send, ticket: Ticket,
+                     declared: int) -> None:
+        started = False
+        received = 0
+        counted = declared  # bytes counted so far: the declared length first
+        body_done = asyncio.Event()
+        task = asyncio.current_task()
+        assert task is not None
+
+        async def counting_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            nonlocal counted
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > counted:  # chunked or understated: count what arrives
+                    ticket.add_bytes(received - counted)
+                    counted = received
+                if not message.get("more_body", False):
+                    body_done.set()
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        async def watch_disconnect() -> None:
+            """After the body, the next message from the client can only be a disconnect."""
+            await body_done.wait()
+            message = await receive()
+            if message["type"] == "http.disconnect" and not started:
+                ticket.cancelled = True
+                task.cancel()
+
+        watcher = asyncio.get_running_loop().create_task(watch_disconnect())
+        try:
+            async with asyncio.timeout_at(self._loop_deadline(ticket)):
+                await self.app(scope, counting_receive, tracking_send)
+        except TimeoutError:
+            self.admission.metrics.expired.labels(stage=ticket.stage, reason="deadline").inc()
+            if not started:
+                await _send_error(send, ServiceError(
+                    504, "deadline_exceeded",
+                    f"the request's deadline of {ticket.timeout_s:g} s passed while it was "
+                    f"{ticket.stage}"))
+        except asyncio.CancelledError:
+            if not ticket.cancelled:
+                raise
+            task.uncancel()
+            self.admission.metrics.expired.labels(stage=ticket.stage,
+                                                  reason="disconnected").inc()
+        finally:
+            watcher.cancel()
+
+    @staticmethod
+    def _loop_deadline(ticket: Ticket) -> float:
+        """The ticket's deadline on the event loop's clock."""
+        loop = asyncio.get_running_loop()
+        return loop.time() + ticket.remaining() + DEADLINE_MARGIN_S

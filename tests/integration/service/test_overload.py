@@ -1,0 +1,208 @@
+"""Admission from the first byte, deadlines at every stage, disconnects, and a burst, each on
+a live uvicorn of its own (instrumented: decode and compute calls are counted)."""
+
+import asyncio
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from service.admission import DEADLINE_MARGIN_S
+from service.app import create_app
+from tests.integration.service.conftest import tiny_settings
+from tests.integration.service.support import live_server, person_image, running_apps
+from tests.integration.service.test_admission import _files, _metric
+
+
+def _counting(monkeypatch: pytest.MonkeyPatch, predictor: Any) -> dict[str, int]:
+    """Count decoded views and computed views of a running app's predictor."""
+    import model.inference.predictor as module
+
+    counts = {"decoded": 0, "computed": 0}
+    real_decode, real_run = module.decode_image, predictor.run
+
+    def decode(*args: Any, **kwargs: Any) -> Any:
+        counts["decoded"] += 1
+        return real_decode(*args, **kwargs)
+
+    def run(requests: Any) -> Any:
+        counts["computed"] += sum(r.num_views for r in requests)
+        return real_run(requests)
+
+    monkeypatch.setattr(module, "decode_image", decode)
+    monkeypatch.setattr(predictor, "run", run)
+    return counts
+
+
+def _open_slow_request(url: str, body_len: int = 10_000) -> socket.socket:
+    """A POST whose headers are sent and whose body never comes: in flight, receiving."""
+    host, port = url.removeprefix("http://").split(":")
+    s = socket.create_connection((host, int(port)), timeout=30)
+    s.sendall((f"POST /reconstruct HTTP/1.1\r\nHost: x\r\nContent-Length: {body_len}\r\n"
+               "Content-Type: multipart/form-data; boundary=B\r\n\r\n--B\r\n").encode())
+    return s
+
+
+def test_admission_counts_a_request_from_its_first_byte(tiny_body: Path) -> None:
+    settings = tiny_settings(tiny_body, max_inflight_requests=1, retry_after_s=3)
+    with live_server(create_app(settings)) as url:
+        slow = _open_slow_request(url)
+        deadline = time.monotonic() + 10
+        while _metric(httpx.get(url + "/metrics").text, "uhmr_inflight_requests") != 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        metrics = httpx.get(url + "/metrics").text
+        assert _metric(metrics, 'uhmr_inflight_requests_by_stage{stage="receiving"}') == 1
+        # a second request is refused at once, before its body is read
+        start = time.monotonic()
+        r = httpx.post(url + "/reconstruct", files=_files(1), timeout=10)
+        assert r.status_code == 429 and r.json()["error"]["code"] == "too_busy"
+        assert r.headers["retry-after"] == "3" and time.monotonic() - start < 2
+        slow.close()  # the client leaves: its slot is freed
+        deadline = time.monotonic() + 10
+        while _metric(httpx.get(url + "/metrics").text, "uhmr_inflight_requests") != 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        ok = httpx.post(url + "/reconstruct", files=_files(1), params={"mesh": "none"},
+                        timeout=30)
+        assert ok.status_code == 200, ok.text
+        metrics = httpx.get(url + "/metrics").text
+        assert _metric(metrics, 'uhmr_rejections_total{reason="inflight_requests"}') == 1
+        assert _metric(metrics, "uhmr_inflight_requests") == 0
+
+
+def test_views_in_flight_are_bounded(tiny_body: Path) -> None:
+    settings = tiny_settings(tiny_body, max_inflight_views=3)
+    with live_server(create_app(settings)) as url:
+        slow = _open_slow_request(url)  # holds no views: they are counted once parsed
+        r = httpx.post(url + "/reconstruct", files=_files(3), params={"mesh": "none"},
+                       timeout=30)
+        assert r.status_code == 200, r.text
+        slow.close()
+
+
+def test_an_expired_request_is_never_decoded_or_computed(
+        tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    timeout = 1.0
+    settings = tiny_settings(tiny_body, request_timeout_s=timeout, prepare_threads=1,
+                             detector=False)
+    with live_server(create_app(settings)) as url:
+        state = running_apps[url].state.uhmr
+        counts = _counting(monkeypatch, state.predictor)
+        gate = threading.Event()
+        real_prepare = state.predictor.prepare_files
+
+        def held_prepare(*args: Any, **kwargs: Any) -> Any:
+            gate.wait(10)  # the only preparing thread is busy past both deadlines
+            return real_prepare(*args, **kwargs)
+
+        monkeypatch.setattr(state.predictor, "prepare_files", held_prepare)
+
+        async def burst() -> list[tuple[httpx.Response, float]]:
+            async with httpx.AsyncClient(base_url=url, timeout=30) as c:
+                async def one(seed: int) -> tuple[httpx.Response, float]:
+                    start = time.monotonic()
+                    r = await c.post("/reconstruct", files=_files(2), params={"mesh": "none"})
+                    return r, time.monotonic() - start
+                return await asyncio.gather(one(0), one(1))
+
+        results = asyncio.run(burst())
+        gate.set()
+        for r, seconds in results:
+            assert r.status_code == 504 and r.json()["error"]["code"] == "deadline_exceeded"
+            assert timeout <= seconds < timeout + DEADLINE_MARGIN_S + 0.5, seconds
+        time.sleep(0.5)  # let the held thread wake: it must find both tickets expired
+        assert counts == {"decoded": 0, "computed": 0}
+        metrics = httpx.get(url + "/metrics").text
+        expired = sum(_metric(metrics, f'uhmr_expired_total{{reason="deadline",stage="{s}"}}')
+                      for s in ("decoding", "queue", "compute"))
+        assert expired >= 2  # the door's 504s, and the held thread's checks
+        assert _metric(metrics, "uhmr_inflight_requests") == 0
+        assert _metric(metrics, "uhmr_late_results_total") == 0
+        monkeypatch.undo()
+
+
+def test_a_disconnected_clients_request_is_cancelled(
+        tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = tiny_settings(tiny_body, prepare_threads=1, detector=False)
+    with live_server(create_app(settings)) as url:
+        state = running_apps[url].state.uhmr
+        counts = _counting(monkeypatch, state.predictor)
+        gate = threading.Event()
+        real_prepare = state.predictor.prepare_files
+
+        def held_prepare(*args: Any, **kwargs: Any) -> Any:
+            gate.wait(10)
+            return real_prepare(*args, **kwargs)
+
+        monkeypatch.setattr(state.predictor, "prepare_files", held_prepare)
+        first = threading.Thread(target=lambda: httpx.post(
+            url + "/reconstruct", files=_files(1), params={"mesh": "none"}, timeout=30))
+        first.start()  # holds the preparing thread
+        time.sleep(0.3)
+        with pytest.raises(httpx.ReadTimeout):  # the second client gives up and hangs up
+            httpx.post(url + "/reconstruct", files=_files(3), timeout=0.5)
+        deadline = time.monotonic() + 10
+        while _metric(httpx.get(url + "/metrics").text,
+                      'uhmr_expired_total{reason="disconnected",stage="decoding"}') < 1:
+            assert time.monotonic() < deadline, "the disconnect was not noticed"
+            time.sleep(0.05)
+        gate.set()
+        first.join(30)
+        time.sleep(0.3)
+        assert counts == {"decoded": 1, "computed": 1}  # the first request only
+        assert _metric(httpx.get(url + "/metrics").text, "uhmr_inflight_requests") == 0
+        monkeypatch.undo()
+
+
+def test_a_burst_is_answered_within_the_limits(tiny_body: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = tiny_settings(tiny_body, max_inflight_requests=4, detector=False,
+                             max_batch_delay_ms=5.0)
+    with live_server(create_app(settings)) as url:
+        admission_peak = {"n": 0}
+        app_state = running_apps[url].state.uhmr
+        real_run = app_state.predictor.run
+        batch_views: list[int] = []
+
+        def run(requests: Any) -> Any:
+            batch_views.append(sum(r.num_views for r in requests))
+            return real_run(requests)
+
+        monkeypatch.setattr(app_state.predictor, "run", run)
+
+        async def watch(stop: asyncio.Event) -> None:
+            async with httpx.AsyncClient(base_url=url) as c:
+                while not stop.is_set():
+                    text = (await c.get("/metrics")).text
+                    n = _metric(text, "uhmr_inflight_requests")
+                    admission_peak["n"] = max(admission_peak["n"], int(n))
+                    await asyncio.sleep(0.01)
+
+        async def burst() -> list[httpx.Response]:
+            stop = asyncio.Event()
+            watcher = asyncio.create_task(watch(stop))
+            async with httpx.AsyncClient(base_url=url, timeout=60,
+                                         limits=httpx.Limits(max_connections=64)) as c:
+                files = [("images", (f"{i}.jpg", person_image(seed=i), "image/jpeg"))
+                         for i in range(2)]
+                responses = await asyncio.gather(*[
+                    c.post("/reconstruct", files=files, params={"mesh": "none"})
+                    for _ in range(30)])
+            stop.set()
+            await watcher
+            return responses
+
+        codes = [r.status_code for r in asyncio.run(burst())]
+        assert set(codes) <= {200, 429} and codes.count(200) >= 4, codes
+        assert 429 in codes and admission_peak["n"] <= 4
+        assert all(v <= 4 * 2 for v in batch_views)  # never more than the admitted views
+        metrics = httpx.get(url + "/metrics").text
+        assert _metric(metrics, 'uhmr_rejections_total{reason="inflight_requests"}') == (
+            codes.count(429))
+        assert _metric(metrics, "uhmr_inflight_requests") == 0
+        monkeypatch.undo()
