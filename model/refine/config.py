@@ -1,0 +1,25 @@
+"""`RefineConfig`: every setting of the keypoint refinement, with its default and its reason.
+
+The weights are relative to the data term, a per-view mean of the robust reprojection cost
+in units of the view's size (a residual of 1 = the size of the person's box).
+"""
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Keypoint refinement of the network's estimate (`model.refine.fit.KeypointRefiner`)."""
+
+    iterations: int = 10  # Levenberg-Marquardt steps (fixed: the same work for every request)
+    damping: float = 1e-2  # initial LM damping (x the Hessian's diagonal), per request
+    min_confidence: float = 0.3  # a keypoint counts as confident from this confidence on
+    min_keypoints: int = 6  # a view with fewer confident keypoints keeps the network's camera
+    robust_scale: float = 0.04  # Geman-McClure sigma at the end, fraction of the view's size
+    robust_scale_start: float = 0.2  # sigma at the first step (annealed geometrically)
+    pose_weight: float = 3e-4  # squared local rotation change of each body joint, rad^2
+    orient_weight: float = 1e-3  # squared change of each view's root rotation, rad^2
+    translation_weight: float = 1e-4  # squared image shift (box sizes) and log-depth change
+    betas_weight: float = 1e-4  # squared betas (their prior is N(0, 1))
+    betas_change_weight: float = 1e-3  # squared change of the betas
+    limit_weight: float = 1.0  # squared rotation beyond the joint limits, rad^2

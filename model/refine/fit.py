@@ -1,0 +1,379 @@
+"""Multi-view keypoint refinement: fit the shared body and every view's camera to 2D points.
+
+Frames (those of `model.inference.predictor`): the body is SMPL's, posed with
+``global_orient = I``; view v sees a body point X at ``X_cam = R_v (X - J0) + J0 + t_v``
+(OpenCV axes: x right, y down, z forwards; J0 SMPL's root joint, which depends on the betas)
+through a pinhole camera ``x = f X_cam_xy / X_cam_z + c`` in full-image pixels (the
+Predictor's full-image camera of CLIFF: focal ``5000/256 * max(W, H)``, principal point at
+the image centre).
+
+Objective of one request, over the betas, the 23 local body rotations and each fitted view's
+rotation and translation (parametrised as in `model.refine.residuals`), starting from the
+network's estimate:
+
+    E = sum_v mean_k c_vk rho(|x_vk - x^_vk|^2 / s_v^2)            data, per fitted view
+        + w_pose |d_pose|^2 + w_limit |limits(theta)|^2            body pose
+        + w_betas |beta|^2 + w_dbetas |beta - beta0|^2             shape
+        + sum_v w_orient |d_rot_v|^2 + w_transl |d_t_v|^2          cameras
+
+``rho(e2) = sigma^2 e2 / (sigma^2 + e2)`` is Geman-McClure: quadratic near 0 and bounded by
+sigma^2, so a wrong keypoint or a left/right swap pulls no harder than sigma; sigma falls
+geometrically from ``robust_scale_start`` to ``robust_scale`` over the iterations. ``s_v`` is
+the view's size (the person box side, or the extent of its confident keypoints) and
+``mean_k`` the confidence-weighted mean, so every view counts the same and the priors weigh
+less as views are added.
+
+The solver is Levenberg-Marquardt with iteratively reweighted Geman-McClure (IRLS weights
+``rho'(e2)``) and the closed-form Jacobian, for a fixed number of iterations; the damping of
+each request adapts to that request only, every step solves that request's own normal
+equations, and everything runs in float64, so a request's result does not depend on the
+others in its batch. A request whose objective did not fall keeps the network's estimate.
+"""
+
+import math
+import time
+from dataclasses import dataclass
+
+import torch
+
+from model.body.smpl import SMPL
+from model.refine.body import KeypointBody
+from model.refine.config import RefineConfig
+from model.refine.priors import joint_limit_bounds, joint_limit_jacobian, joint_limit_residuals
+from model.refine.residuals import (
+    NUM_BODY_PARAMS,
+    NUM_VIEW_PARAMS,
+    Problem,
+    State,
+    linearise,
+    residuals,
+)
+
+REFINED = "refined"  # the view's camera (and the shared body) were refined
+TOO_FEW_KEYPOINTS = "too_few_keypoints"  # the view kept the network's camera
+NOT_IMPROVED = "not_improved"  # the fit did not lower the objective: the estimate was kept
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The refined estimate of a batch of requests (padded like the input) and diagnostics.
+
+    Frames as the module docstring; entries at padded views are the input's.
+    """
+
+    betas: torch.Tensor  # (B, 10)
+    body_pose: torch.Tensor  # (B, 23, 3, 3) local rotations
+    global_orient: torch.Tensor  # (B, V, 3, 3) root orientation R_v in each camera
+    translation: torch.Tensor  # (B, V, 3) t_v, metres: X_cam = R_v (X - J0) + J0 + t_v
+    body_applied: torch.Tensor  # (B,) bool: betas and body_pose were changed
+    view_applied: torch.Tensor  # (B, V) bool: the view's camera was changed
+    num_keypoints: torch.Tensor  # (B, V) int64 confident keypoints of the view
+    error_before_px: torch.Tensor  # (B, V) median reprojection error of those, px (NaN: none)
+    error_after_px: torch.Tensor  # (B, V) the same for the result
+    loss_before: torch.Tensor  # (B,) objective at the network's estimate
+    loss_after: torch.Tensor  # (B,) objective at the fit's end (before any revert)
+    reasons: tuple[tuple[str, ...], ...]  # per request, per real view: REFINED, ...
+    iterations: int  # Levenberg-Marquardt iterations run
+    time_ms: float  # wall time of the whole call
+
+
+def geman_mcclure(e2: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``sigma^2 e2 / (sigma^2 + e2)`` of squared residuals `e2` (any shape)."""
+    s2 = sigma * sigma
+    return s2 * e2 / (s2 + e2)
+
+
+def _median_error(err: torch.Tensor, confident: torch.Tensor) -> torch.Tensor:
+    """Per view median of `err` (B, V, K) over `confident` (B, V, K); NaN where none."""
+    masked = torch.where(confident, err, torch.full_like(err, math.nan))
+    return masked.nanmedian(dim=-1).values
+
+
+class KeypointRefiner:
+    """Fits the network's estimate to multi-view 2D keypoints (see the module docstring).
+
+    Args:
+        body: the body model the network's estimate is posed with.
+        regressor: (K, M) vertex weights mapping the body's vertices to the K target points
+            (e.g. ``body.h36m_regressor`` for H36M-17 joints).
+        config: iterations, robust scale and prior weights.
+    """
+
+    def __init__(self, body: SMPL, regressor: torch.Tensor,
+                 config: RefineConfig | None = None) -> None:
+        self.config = config or RefineConfig()
+        self.points = KeypointBody(body, regressor)
+        self.limit_lo, self.limit_hi = joint_limit_bounds()
+        self._eye23 = torch.eye(23, dtype=torch.float64)
+
+    @property
+    def num_points(self) -> int:
+        """K, the number of target points."""
+        return self.points.num_points
+
+    @torch.no_grad()
+    def project(self, betas: torch.Tensor, body_pose: torch.Tensor,
+                global_orient: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
+                principal_point: torch.Tensor) -> torch.Tensor:
+        """(B, V, K, 2) full-image pixels of the target points (shapes as `refine`)."""
+        b, v = global_orient.shape[:2]
+        f64 = torch.float64
+        problem = Problem(
+            pose0=body_pose.to(f64), rot0=global_orient.to(f64),
+            t0=translation.to(f64), focal=focal.to(f64), center=principal_point.to(f64),
+            size=torch.ones(b, v, dtype=f64), target=torch.zeros(b, v, self.num_points, 2,
+                                                                   dtype=f64),
+            fit=torch.ones(b, v, dtype=f64),
+        )  # fmt: skip
+        res = residuals(self.points, problem, self._zero_state(betas.to(f64), b, v))
+        return res.to(betas.dtype)
+
+    @staticmethod
+    def _zero_state(betas: torch.Tensor, b: int, v: int) -> State:
+        zeros = torch.zeros(b, v, 3, dtype=betas.dtype)
+        return State(torch.zeros(b, 23, 3, dtype=betas.dtype), betas, zeros, zeros.clone())
+
+    def _prior(self, state: State, problem: Problem, betas0: torch.Tensor, pose: torch.Tensor
+               ) -> torch.Tensor:
+        """The prior terms of the objective (B,); `pose` is ``state.body_pose(problem)``."""
+        cfg = self.config
+        fit = problem.fit[..., None]  # (B, V, 1)
+        limit = joint_limit_residuals(pose, self.limit_lo, self.limit_hi)
+        return (cfg.pose_weight * state.d_pose.square().sum(dim=(1, 2))
+                + cfg.limit_weight * limit.square().sum(dim=(1, 2))
+                + cfg.betas_weight * state.betas.square().sum(dim=1)
+                + cfg.betas_change_weight * (state.betas - betas0).square().sum(dim=1)
+                + cfg.orient_weight * (fit * state.d_rot.square()).sum(dim=(1, 2))
+                + cfg.translation_weight * (fit * state.d_t.square()).sum(dim=(1, 2)))
+
+    def _prior_normal_equations(self, state: State, problem: Problem, betas0: torch.Tensor,
+                                pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gauss-Newton Hessian (B, P, P) and gradient (B, P) of the priors, both halved."""
+        cfg = self.config
+        b, v = problem.fit.shape
+        fit = problem.fit[..., None]  # (B, V, 1)
+        limit = joint_limit_residuals(pose, self.limit_lo, self.limit_hi)
+        limit_jac = joint_limit_jacobian(pose, state.d_pose, self.limit_lo, self.limit_hi)
+        grad_pose = (cfg.pose_weight * state.d_pose
+                     + cfg.limit_weight * (limit_jac.transpose(-1, -2) @ limit[..., None])[..., 0])
+        grad_betas = cfg.betas_weight * state.betas + cfg.betas_change_weight * (
+            state.betas - betas0)
+        grad_cam = torch.cat([cfg.orient_weight * fit * state.d_rot,
+                              cfg.translation_weight * fit * state.d_t], dim=-1)
+        grad = torch.cat([grad_pose.flatten(1), grad_betas, grad_cam.flatten(1)], dim=1)
+        diag = torch.cat([
+            torch.full((b, 69), cfg.pose_weight, dtype=fit.dtype),
+            torch.full((b, 10), cfg.betas_weight + cfg.betas_change_weight, dtype=fit.dtype),
+            torch.cat([cfg.orient_weight * fit.expand(b, v, 3),
+                       cfg.translation_weight * fit.expand(b, v, 3)], dim=-1).flatten(1),
+        ], dim=1)
+        hess = torch.diag_embed(diag)
+        limit_h = cfg.limit_weight * limit_jac.transpose(-1, -2) @ limit_jac  # (B, 23, 3, 3)
+        hess[:, :69, :69] += torch.einsum("bjcd,jk->bjckd", limit_h, self._eye23).reshape(
+            b, 69, 69)
+        return hess, grad
+
+    def refine(
+        self,
+        betas: torch.Tensor,
+        body_pose: torch.Tensor,
+        global_orient: torch.Tensor,
+        translation: torch.Tensor,
+        focal: torch.Tensor,
+        principal_point: torch.Tensor,
+        view_mask: torch.Tensor,
+        keypoints_2d: torch.Tensor,
+        confidence: torch.Tensor,
+        box_size: torch.Tensor | None = None,
+    ) -> Refinement:
+        """Refine a batch of requests.
+
+        Args:
+            betas: (B, 10) the network's shape.
+            body_pose: (B, 23, 3, 3) the network's local rotations.
+            global_orient: (B, V, 3, 3) the network's root orientation in each camera.
+            translation: (B, V, 3) the network's full-image camera translation t_v, metres.
+            focal: (B, V) focal length, full-image pixels.
+            principal_point: (B, V, 2) principal point, full-image pixels.
+            view_mask: (B, V) bool, True for real views.
+            keypoints_2d: (B, V, K, 2) target points, full-image pixels.
+            confidence: (B, V, K) in [0, 1]; 0 = missing.
+            box_size: (B, V) the person's size in pixels (e.g. the crop box side) that
+                normalises the residuals; None takes the extent of the confident keypoints.
+
+        Returns:
+            `Refinement`, in the dtype of `betas`.
+        """
+        with torch.no_grad():
+            return self._refine(betas, body_pose, global_orient, translation, focal,
+                                principal_point, view_mask, keypoints_2d, confidence, box_size)
+
+    def _refine(self, betas: torch.Tensor, body_pose: torch.Tensor,
+                global_orient: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
+                principal_point: torch.Tensor, view_mask: torch.Tensor,
+                keypoints_2d: torch.Tensor, confidence: torch.Tensor,
+                box_size: torch.Tensor | None) -> Refinement:
+        start = time.perf_counter()
+        cfg = self.config
+        dtype = betas.dtype
+        b, v = view_mask.shape
+        k = self.num_points
+        if keypoints_2d.shape != (b, v, k, 2) or confidence.shape != (b, v, k):
+            raise ValueError(f"keypoints_2d (B, V, K, 2) and confidence (B, V, K) with "
+                             f"(B, V, K) = {(b, v, k)}: got {tuple(keypoints_2d.shape)} and "
+                             f"{tuple(confidence.shape)}")
+        f64 = torch.float64
+        mask = view_mask.bool()
+        betas0 = betas.to(f64)
+        t0 = torch.where(mask[..., None], translation.to(f64),
+                         torch.tensor([0.0, 0.0, 1.0], dtype=f64))
+        target = torch.where(mask[..., None, None], keypoints_2d.to(f64), 0.0)
+        conf = confidence.to(f64).clamp(0.0, 1.0) * mask[..., None]
+        conf = torch.where(target.isfinite().all(dim=-1), conf, 0.0).nan_to_num(0.0)
+        target = target.nan_to_num(0.0, 0.0, 0.0)
+        confident = conf >= cfg.min_confidence  # (B, V, K)
+        num_kp = confident.sum(dim=-1)  # (B, V)
+        fit = mask & (num_kp >= cfg.min_keypoints)  # (B, V) views whose camera is refined
+        if box_size is None:
+            lo = torch.where(confident[..., None], target, math.inf).amin(dim=-2)
+            hi = torch.where(confident[..., None], target, -math.inf).amax(dim=-2)
+            size = torch.where(num_kp >= 2, (hi - lo).amax(dim=-1), 1.0)  # (B, V)
+        else:
+            size = box_size.to(f64)
+        size = torch.where(mask & size.isfinite(), size, 1.0).clamp_min(1.0)
+        problem = Problem(
+            pose0=body_pose.to(f64),
+            rot0=torch.where(mask[..., None, None], global_orient.to(f64),
+                             torch.eye(3, dtype=f64)),
+            t0=torch.cat([t0[..., :2], t0[..., 2:].clamp_min(1e-3)], dim=-1),
+            focal=torch.where(mask, focal.to(f64), 1.0),
+            center=principal_point.to(f64) * mask[..., None],
+            size=size, target=target, fit=fit.to(f64),
+        )  # fmt: skip
+        weight = conf * confident * problem.fit[..., None]  # (B, V, K) data weights
+        weight = weight / weight.sum(dim=-1, keepdim=True).clamp_min(1e-12)  # per-view mean
+        # parameters that can move: the body where some view is fitted, fitted views' cameras
+        free = torch.cat([fit.any(dim=1, keepdim=True).expand(b, NUM_BODY_PARAMS),
+                          fit[..., None].expand(b, v, NUM_VIEW_PARAMS).flatten(1)], dim=1)
+
+        def data(e2: torch.Tensor, sigma: float) -> torch.Tensor:
+            return (weight * geman_mcclure(e2, sigma)).sum(dim=(1, 2))  # (B,)
+
+        def linear_system(state: State, sigma: float | None
+                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+            """e2 (B, V, K), prior (B,), and for IRLS at `sigma` H (B, P, P), g (B, P)."""
+            pose = state.body_pose(problem)
+            res, j_body, j_cam = linearise(self.points, problem, state, pose)
+            e2 = res.square().sum(dim=-1)
+            prior = self._prior(state, problem, betas0, pose)
+            if sigma is None:
+                return e2, prior, e2, e2
+            s2 = sigma * sigma
+            w = weight * (s2 / (s2 + e2)).square()  # IRLS: d rho / d e2 = s^4 / (s^2 + e2)^2
+            hess, grad = self._normal_equations(j_body, j_cam, res, w)
+            p_hess, p_grad = self._prior_normal_equations(state, problem, betas0, pose)
+            return e2, prior, hess + p_hess, grad + p_grad
+
+        iterations = cfg.iterations
+        sigmas = [cfg.robust_scale_start * (cfg.robust_scale / cfg.robust_scale_start)
+                  ** (i / max(iterations - 1, 1)) for i in range(iterations)]
+        state = self._zero_state(betas0, b, v)
+        e2, prior, hess, grad = linear_system(state, sigmas[0] if sigmas else None)
+        e2_before = e2
+        loss_before = data(e2, cfg.robust_scale) + prior
+        damping = torch.full((b,), cfg.damping, dtype=f64)
+        for i, sigma in enumerate(sigmas):
+            # one linearisation per step: the candidate's, kept if the step is accepted
+            # (the Hessian of a rejected request keeps the IRLS weights of its last sigma)
+            current = data(e2, sigma) + prior
+            lm = hess + torch.diag_embed(damping[:, None] * hess.diagonal(dim1=1, dim2=2)
+                                         + 1e-9)
+            chol, info = torch.linalg.cholesky_ex(lm)  # SPD: GN Hessian + damping
+            if bool((info == 0).all()):
+                delta = -torch.cholesky_solve(grad[..., None], chol)[..., 0]
+            else:
+                delta = -torch.linalg.solve(lm, grad[..., None])[..., 0]
+            delta = delta * free  # (B, P)
+            candidate = state.step(delta)
+            last = i == iterations - 1
+            e2_c, prior_c, hess_c, grad_c = linear_system(
+                candidate, None if last else sigmas[i + 1])
+            new = data(e2_c, sigma) + prior_c
+            accept = (new < current) & new.isfinite()  # (B,)
+            state = _select(accept, candidate, state)
+            e2 = torch.where(accept[:, None, None], e2_c, e2)
+            prior = torch.where(accept, prior_c, prior)
+            if not last:
+                hess = torch.where(accept[:, None, None], hess_c, hess)
+                grad = torch.where(accept[:, None], grad_c, grad)
+            damping = torch.where(accept, damping / 3.0, damping * 4.0).clamp(1e-6, 1e6)
+        loss_after = data(e2, cfg.robust_scale) + prior
+        improved = fit.any(dim=1) & (loss_after < loss_before) & loss_after.isfinite()
+
+        keep = improved[:, None]
+        view_applied = fit & keep
+        out_betas = torch.where(keep, state.betas, betas0)
+        out_pose = torch.where(keep[..., None, None], state.body_pose(problem), problem.pose0)
+        out_rot = torch.where(view_applied[..., None, None], state.global_orient(problem),
+                              global_orient.to(f64))
+        out_t = torch.where(view_applied[..., None], state.translation(problem),
+                            translation.to(f64))
+        confident_real = confident & mask[..., None]
+        scale = size[..., None]
+        before = _median_error(e2_before.sqrt() * scale, confident_real)
+        after = _median_error(torch.where(keep[..., None], e2, e2_before).sqrt() * scale,
+                              confident_real)
+        reasons = tuple(
+            tuple(REFINED if bool(view_applied[i, j]) else
+                  (TOO_FEW_KEYPOINTS if not bool(fit[i, j]) else NOT_IMPROVED)
+                  for j in range(v) if bool(mask[i, j]))
+            for i in range(b)
+        )
+        return Refinement(
+            betas=out_betas.to(dtype),
+            body_pose=out_pose.to(dtype),
+            global_orient=out_rot.to(dtype),
+            translation=out_t.to(dtype),
+            body_applied=improved,
+            view_applied=view_applied,
+            num_keypoints=num_kp.to(torch.int64),
+            error_before_px=before.to(dtype),
+            error_after_px=after.to(dtype),
+            loss_before=loss_before.to(dtype),
+            loss_after=loss_after.to(dtype),
+            reasons=reasons,
+            iterations=iterations,
+            time_ms=1000.0 * (time.perf_counter() - start),
+        )
+
+    @staticmethod
+    def _normal_equations(j_body: torch.Tensor, j_cam: torch.Tensor, res: torch.Tensor,
+                          w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``J^T W J`` (B, P, P) and ``J^T W r`` (B, P) of the data term (halved)."""
+        b, v = w.shape[:2]
+        wj_body = j_body * w[..., None, None]  # (B, V, K, 2, 79)
+        wj_cam = j_cam * w[..., None, None]
+        h_bb = torch.einsum("bvkip,bvkiq->bpq", wj_body, j_body)
+        h_bc = torch.einsum("bvkip,bvkiq->bvpq", wj_body, j_cam)  # (B, V, 79, 6)
+        h_cc = torch.einsum("bvkip,bvkiq->bvpq", wj_cam, j_cam)  # (B, V, 6, 6)
+        g_b = torch.einsum("bvkip,bvki->bp", wj_body, res)
+        g_c = torch.einsum("bvkip,bvki->bvp", wj_cam, res)
+        p = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * v
+        hess = torch.zeros(b, p, p, dtype=res.dtype)
+        hess[:, :NUM_BODY_PARAMS, :NUM_BODY_PARAMS] = h_bb
+        cross = h_bc.permute(0, 2, 1, 3).reshape(b, NUM_BODY_PARAMS, NUM_VIEW_PARAMS * v)
+        hess[:, :NUM_BODY_PARAMS, NUM_BODY_PARAMS:] = cross
+        hess[:, NUM_BODY_PARAMS:, :NUM_BODY_PARAMS] = cross.transpose(1, 2)
+        for i in range(v):
+            lo = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * i
+            hess[:, lo:lo + NUM_VIEW_PARAMS, lo:lo + NUM_VIEW_PARAMS] = h_cc[:, i]
+        return hess, torch.cat([g_b, g_c.flatten(1)], dim=1)
+
+
+def _select(mask: torch.Tensor, a: State, b: State) -> State:
+    """Per request (B,) `a` where `mask`, else `b`."""
+    def pick(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return torch.where(mask.view(-1, *([1] * (x.dim() - 1))), x, y)
+
+    return State(pick(a.d_pose, b.d_pose), pick(a.betas, b.betas), pick(a.d_rot, b.d_rot),
+                 pick(a.d_t, b.d_t))
