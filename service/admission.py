@@ -10,6 +10,12 @@ first byte. Each stage checks the deadline before spending work on it (`Ticket.c
 batcher drops an expired request unstarted; and the middleware answers 504 at the deadline
 (plus `DEADLINE_MARGIN_S`) whatever the app is doing, cancelling what is left. A client that
 disconnects cancels its request the same way.
+
+Shedding by forecast: the admission keeps a moving average of the seconds a view costs at the
+bottleneck (the forward pass per view, or decoding per view over the decoding threads,
+whichever is larger, both measured on served requests). A request whose views, behind the views
+already in flight, would finish after its deadline is refused with 429 before it is decoded:
+under a burst the service spends its time on requests that can still make it.
 """
 
 import asyncio
@@ -85,12 +91,31 @@ class Admission:
     max_bytes: int
     timeout_s: float
     retry_after_s: int
+    decode_threads: int = 1
     metrics: Metrics = field(default_factory=Metrics)
 
     def __post_init__(self) -> None:
         self.requests = 0
         self.views = 0
         self.bytes = 0
+        self._cost: dict[str, float] = {}  # moving average, seconds per view: decode, compute
+
+    def observe(self, stage: Literal["decode", "compute"], seconds: float, views: int) -> None:
+        """Record what `views` views cost at `stage` (a served request's decode, a batch)."""
+        if views <= 0:
+            return
+        per_view = seconds / views
+        old = self._cost.get(stage)
+        self._cost[stage] = per_view if old is None else 0.8 * old + 0.2 * per_view
+        spv = self.seconds_per_view()
+        if spv is not None:
+            self.metrics.seconds_per_view.set(spv)
+
+    def seconds_per_view(self) -> float | None:
+        """The bottleneck's seconds per view, once a batch has been measured."""
+        if "compute" not in self._cost:
+            return None
+        return max(self._cost["compute"], self._cost.get("decode", 0.0) / self.decode_threads)
 
     def _busy(self, message: str, reason: str) -> ServiceError:
         self.metrics.rejections.labels(reason=reason).inc()
@@ -133,6 +158,11 @@ class Admission:
         if self.views > 0 and self.views + n > self.max_views:
             raise self._busy(f"{self.views} views in flight, the limit is {self.max_views}",
                              "inflight_views")
+        spv = self.seconds_per_view()
+        if spv is not None and self.views > 0 and (self.views + n) * spv > ticket.remaining():
+            raise self._busy(f"{self.views} views ahead would take about "
+                             f"{self.views * spv:.1f} s, past this request's deadline",
+                             "deadline_forecast")
         self.views += n
         ticket.views += n
         self._update()

@@ -170,13 +170,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.include_router(health.router)
     app.include_router(reconstruct.router)
+    # Each add_middleware wraps the ones before: the last added sees a request first.
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes,
                        paths=("/reconstruct",))
-    app.add_middleware(RequestCounter, metrics=metrics)
     app.add_middleware(ArrivalTracker, batcher=state.batcher)
     app.add_middleware(AdmissionMiddleware, admission=Admission(
         max_requests=settings.max_inflight_requests, max_views=settings.max_inflight_views,
         max_bytes=settings.max_inflight_bytes, timeout_s=settings.request_timeout_s,
-        retry_after_s=settings.retry_after_s, metrics=metrics))
-    app.add_middleware(RequestId)  # outermost: every response, a 500 included, carries the id
+        retry_after_s=settings.retry_after_s, decode_threads=settings.prepare_threads,
+        metrics=metrics))
+    app.add_middleware(RequestId)  # every response, a 500 or a door's 429 included, has the id
+    app.add_middleware(RequestCounter, metrics=metrics)  # counts every answer, whoever gave it
     return app

@@ -8,9 +8,11 @@ split; a request larger than the budget runs alone. The batch runs on a dedicate
 the event loop stays free, and different view counts share one forward pass (the caller's
 ``run_batch`` pads them with a view mask).
 
-Admission: beyond ``max_queued_views`` a request is refused at once (`QueueFull`). A request
-whose deadline passes while queued is dropped without being computed (`DeadlineExceeded`). A
-batch that raises fails only its own requests (`BatchFailed`); the worker carries on.
+Backpressure: beyond ``max_queued_views`` a request waits for room in the queue until its
+deadline (its views are already decoded: refusing it would throw that work away; requests are
+refused at the door instead, see `service.admission`). A request whose deadline passes while
+waiting or queued is dropped without being computed (`DeadlineExceeded`). A batch that raises
+fails only its own requests (`BatchFailed`); the worker carries on.
 """
 
 import asyncio
@@ -30,10 +32,6 @@ logger = logging.getLogger(__name__)
 P = TypeVar("P")  # what a request carries into the batch
 R = TypeVar("R")  # what it gets back
 T = TypeVar("T")
-
-
-class QueueFull(Exception):
-    """The queue holds ``max_queued_views`` views already; retry later (HTTP 429)."""
 
 
 class DeadlineExceeded(Exception):
@@ -95,7 +93,8 @@ class Batcher(Generic[P, R]):
         run_batch: runs one batch; called on the inference thread, one call at a time.
         max_batch_views: view budget of a batch; 1 turns batching off (one request per pass).
         max_delay_s: the longest the oldest queued request waits for companions.
-        max_queued_views: admission bound of the queue, in views.
+        max_queued_views: the queue's bound, in views; a request beyond it waits for room (a
+            request larger than the bound is queued alone).
         metrics: where queue depth, batch sizes and timings go.
     """
 
@@ -110,6 +109,7 @@ class Batcher(Generic[P, R]):
         self._queued_views = 0
         self._arriving = 0  # requests being received or decoded, see `arriving`
         self._wakeup = asyncio.Event()
+        self._room = asyncio.Event()  # set whenever the queue changes; waiters re-check
         self._worker: asyncio.Task[None] | None = None
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uhmr-infer")
 
@@ -149,17 +149,21 @@ class Batcher(Generic[P, R]):
         the same step, so the worker never sees it as neither arriving nor queued.
 
         Raises:
-            QueueFull, DeadlineExceeded, BatchFailed, BatcherClosed.
+            DeadlineExceeded, BatchFailed, BatcherClosed.
         """
         if self._worker is None:
             raise BatcherClosed("the inference worker is not running")
-        if self._queued_views + views > self.max_queued_views:
-            self.metrics.rejections.labels(reason="queue_full").inc()
-            raise QueueFull(f"{self._queued_views} views queued; the limit is "
-                            f"{self.max_queued_views}")
+        deadline = time.monotonic() + timeout_s
+        while self._queued_views > 0 and self._queued_views + views > self.max_queued_views:
+            self._room.clear()
+            try:
+                await asyncio.wait_for(self._room.wait(), deadline - time.monotonic())
+            except TimeoutError:
+                self.metrics.expired.labels(stage="queue", reason="deadline").inc()
+                raise DeadlineExceeded(computed=False) from None
         loop = asyncio.get_running_loop()
         now = time.monotonic()
-        job: _Job[P, R] = _Job(payload, views, now, now + timeout_s, loop.create_future())
+        job: _Job[P, R] = _Job(payload, views, now, deadline, loop.create_future())
         job.future.add_done_callback(_consume_exception)
         self._queue.append(job)
         self._queued_views += views
@@ -168,7 +172,8 @@ class Batcher(Generic[P, R]):
             arrival.close()
         self._wakeup.set()
         try:
-            return await asyncio.wait_for(asyncio.shield(job.future), timeout=timeout_s)
+            return await asyncio.wait_for(asyncio.shield(job.future),
+                                          timeout=max(deadline - now, 0.0))
         except TimeoutError:
             computed = job.state != "queued"
             self._drop(job)
@@ -188,6 +193,7 @@ class Batcher(Generic[P, R]):
         job.state = "done"
 
     def _update_gauges(self) -> None:
+        self._room.set()
         self.metrics.queue_views.set(self._queued_views)
         self.metrics.queue_requests.set(len(self._queue))
 

@@ -57,5 +57,8 @@ class Metrics:
         self.expired = Counter("uhmr_expired", "requests dropped before a stage because their "
                                "deadline passed or their client left", ["stage", "reason"],
                                registry=r)
+        self.seconds_per_view = Gauge("uhmr_seconds_per_view_estimate",
+                                      "admission's forecast: bottleneck seconds per view",
+                                      registry=r)
         self.late_results = Counter("uhmr_late_results", "requests whose batch finished after "
                                     "their deadline (computed, answered 504)", registry=r)

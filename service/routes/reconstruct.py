@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, Uplo
 from fastapi.responses import JSONResponse, Response
 
 from service.admission import Expired, Ticket
-from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded, QueueFull
+from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded
 from service.errors import ServiceError
 from service.images import parse_boxes, view_error
 from service.schemas import ErrorResponse, ReconstructResponse
@@ -44,27 +44,29 @@ _ERRORS[200] = {
 
 
 def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None,
-             ticket: Ticket) -> "PreparedRequest":
+             ticket: Ticket) -> "tuple[PreparedRequest, float]":
     """Decode, validate and crop on a worker thread (never on the event loop).
 
     `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
     reduced DCT scale when the view's crop does not need every pixel; boxes and results stay
     in full-image pixels. The ticket is checked before every view's decoding and detection: a
     request whose deadline passed (or whose client left) while it waited for this thread is
-    not decoded at all.
+    not decoded at all. Returns the request and the seconds this thread spent on it.
     """
     from model.inference import InferenceError
 
+    start = time.monotonic()
     s = state.settings
     predictor = state.predictor
     assert predictor is not None
     ticket.check("decoding")
     boxes = parse_boxes(boxes_text, len(files), s.max_boxes_bytes)
     try:
-        return predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels,
-                                       before_view=ticket.check)
+        prepared = predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels,
+                                           before_view=ticket.check)
     except InferenceError as e:
         raise view_error(e) from e
+    return prepared, time.monotonic() - start
 
 
 def _respond(state: ServiceState, rec: "Reconstruction", want_glb: bool,
@@ -138,8 +140,9 @@ async def reconstruct(
     try:
         ticket.check("decoding")
         ticket.move("decoding")
-        prepared = await loop.run_in_executor(state.prepare_pool, _prepare, state, files,
-                                              boxes, ticket)
+        prepared, decode_s = await loop.run_in_executor(state.prepare_pool, _prepare, state,
+                                                        files, boxes, ticket)
+        ticket.admission.observe("decode", decode_s, len(files))
         ticket.check("queue")
         ticket.move("queued")
         rec, info = await state.batcher.submit(prepared, len(files), ticket.remaining(),
@@ -148,9 +151,6 @@ async def reconstruct(
         raise ServiceError(504, "deadline_exceeded",
                            f"the request's deadline of {s.request_timeout_s:g} s passed before "
                            f"{e.stage}") from e
-    except QueueFull as e:
-        raise ServiceError(429, "queue_full", f"the service is busy ({e}); retry later",
-                           headers={"Retry-After": str(s.retry_after_s)}) from e
     except DeadlineExceeded as e:
         raise ServiceError(504, "deadline_exceeded",
                            f"the request's deadline of {s.request_timeout_s:g} s passed "
@@ -161,6 +161,7 @@ async def reconstruct(
         raise ServiceError(503, "not_ready", str(e),
                            headers={"Retry-After": str(s.retry_after_s)}) from e
 
+    ticket.admission.observe("compute", info.compute_s, info.batch_views)
     ticket.move("responding")
     body, glb = await loop.run_in_executor(state.prepare_pool, _respond, state, rec, want_glb,
                                            mesh)

@@ -22,9 +22,11 @@ def _metric(text: str, line: str) -> float:
     return float(match.group(1)) if match else 0.0
 
 
-def test_overload_gets_429_with_retry_after(tiny_body: Path) -> None:
+def test_a_full_queue_holds_decoded_requests_and_the_door_refuses_the_rest(
+        tiny_body: Path) -> None:
     settings = tiny_settings(tiny_body, max_queued_views=3, max_batch_views=1,
-                             max_batch_delay_ms=0.0, retry_after_s=2, detector=False)
+                             max_batch_delay_ms=0.0, retry_after_s=2, detector=False,
+                             max_inflight_requests=12)
     with live_server(create_app(settings)) as url:
         async def main() -> list[httpx.Response]:
             async with httpx.AsyncClient(base_url=url, timeout=120,
@@ -35,12 +37,13 @@ def test_overload_gets_429_with_retry_after(tiny_body: Path) -> None:
 
         responses = asyncio.run(main())
         codes = [r.status_code for r in responses]
-        assert set(codes) <= {200, 429} and 429 in codes and 200 in codes, codes
+        assert set(codes) <= {200, 429} and 429 in codes and codes.count(200) >= 12, codes
         refused = next(r for r in responses if r.status_code == 429)
         assert refused.headers["retry-after"] == "2"
-        assert refused.json()["error"]["code"] == "queue_full"
+        assert refused.json()["error"]["code"] == "too_busy"
         metrics = httpx.get(url + "/metrics").text
-        assert _metric(metrics, 'uhmr_rejections_total{reason="queue_full"}') == codes.count(429)
+        assert _metric(metrics, 'uhmr_rejections_total{reason="inflight_requests"}') == (
+            codes.count(429))
         assert _metric(metrics, 'uhmr_requests_total{status="429"}') == codes.count(429)
         assert httpx.get(url + "/ready").status_code == 200
 

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import pytest
 
-from service.batching import Batcher, BatchFailed, DeadlineExceeded, QueueFull
+from service.batching import Batcher, BatchFailed, DeadlineExceeded
 from service.metrics import Metrics
 
 
@@ -68,10 +68,10 @@ def test_concurrent_requests_share_batches_within_the_view_budget() -> None:
                for i, batch in zip(infos[1:3], [rec.batches[1]] * 2, strict=True))
 
 
-def test_full_queue_rejects_at_once() -> None:
-    async def main() -> list[object]:
+def test_a_full_queue_makes_requests_wait_for_room_until_their_deadline() -> None:
+    async def main() -> tuple[Recorder, list[object], object]:
         rec = Recorder()
-        b = _batcher(rec, max_queued_views=4)
+        b = _batcher(rec, max_queued_views=4, max_batch_views=4)
         b.start()
         rec.gate.clear()
         running = asyncio.create_task(b.submit("a", 1, 10))
@@ -79,17 +79,20 @@ def test_full_queue_rejects_at_once() -> None:
         queued = asyncio.create_task(_submit_all(b, [("b", 3), ("c", 1)]))
         await asyncio.sleep(0.05)
         assert b.queued_views == 4
-        with pytest.raises(QueueFull):
-            await b.submit("d", 1, 10)
-        assert b.metrics.rejections.labels(reason="queue_full")._value.get() == 1
+        waiting = asyncio.create_task(b.submit("d", 1, 10))
+        expiring = asyncio.create_task(_submit_all(b, [("e", 2)], timeout=0.2))
+        await asyncio.sleep(0.3)
+        assert b.queued_views == 4 and not waiting.done()  # "d" waits for room, not refused
+        late = (await expiring)[0]
         rec.gate.set()
-        await running
-        out = await queued
+        out = [await running, *await queued, await waiting]
         await b.stop()
-        return out
+        return rec, out, late
 
-    out = asyncio.run(main())
-    assert [r[0] for r in out] == ["B", "C"]  # type: ignore[index]
+    rec, out, late = asyncio.run(main())
+    assert [r[0] for r in out] == ["A", "B", "C", "D"]  # type: ignore[index]
+    assert isinstance(late, DeadlineExceeded) and not late.computed
+    assert all("e" not in batch for batch in rec.batches)  # expired while waiting: not computed
 
 
 def test_expired_requests_are_not_computed() -> None:

@@ -1,0 +1,51 @@
+"""Admission's bookkeeping: limits in requests, bytes and views, the forecast, release."""
+
+import pytest
+
+from service.admission import Admission, Expired
+from service.errors import ServiceError
+from service.metrics import Metrics
+
+
+def _admission(**kw: float) -> Admission:
+    args = {"max_requests": 2, "max_views": 10, "max_bytes": 1000, "timeout_s": 1.0,
+            "retry_after_s": 1, "decode_threads": 2} | kw
+    return Admission(metrics=Metrics(), **args)  # type: ignore[arg-type]
+
+
+def test_limits_and_release() -> None:
+    a = _admission()
+    with a.admit(600) as t1:
+        assert a.refusal(300) is None
+        with a.admit(300) as t2:
+            refused = a.refusal(10)
+            assert refused is not None and refused.status == 429  # two requests in flight
+            t1.add_views(6)
+            with pytest.raises(ServiceError, match="views in flight"):
+                t2.add_views(5)
+        assert a.refusal(500) is not None  # 600 + 500 bytes > 1000
+    assert (a.requests, a.views, a.bytes) == (0, 0, 0)
+
+
+def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
+    a = _admission(max_views=100)
+    a.observe("compute", 0.5, 5)  # 0.1 s a view at the forward pass
+    a.observe("decode", 0.1, 5)  # 0.02 s a view per thread: not the bottleneck
+    assert a.seconds_per_view() == pytest.approx(0.1)
+    with a.admit(0) as t1:
+        t1.add_views(5)  # nothing ahead: always admitted
+        with a.admit(0) as t2:
+            with pytest.raises(ServiceError, match="deadline"):
+                t2.add_views(6)  # (5 + 6) x 0.1 s > 1 s
+            t2.add_views(4)  # (5 + 4) x 0.1 s fits
+    a.observe("decode", 20.0, 5)  # decoding becomes the bottleneck (2 threads share it)
+    assert a.seconds_per_view() == pytest.approx((0.8 * 0.02 + 0.2 * 4.0) / 2)
+
+
+def test_an_expired_ticket_stops_the_next_stage() -> None:
+    a = _admission(timeout_s=0.0)
+    with a.admit(0) as t:
+        with pytest.raises(Expired) as e:
+            t.check("decoding")
+        assert e.value.stage == "decoding"
+    assert a.metrics.expired.labels(stage="decoding", reason="deadline")._value.get() == 1
