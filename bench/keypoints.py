@@ -17,7 +17,9 @@ errors are in px at a 256 px crop (the view's stored crop side scaled to 256) fo
 the joint map's point (`model.keypoints.joint_map`) on the true body, which is what a fit to
 these keypoints uses. PCK counts a point within 5% / 10% of the true box's longer side;
 detection misses count as failures in "PCK, all views". A view is "swapped" when exchanging
-BlazePose's left and right limb points lowers their median error by half. Times are medians
+BlazePose's left and right limb points lowers their median error by half; a left/right pair
+(hips, knees, ankles, shoulders, elbows, wrists) is "swapped" when exchanging its two points
+lowers their summed error by half and by more than 10% of the box. Times are medians
 over views, after a warm-up, in one process with 1 and with 2 LiteRT threads.
 """
 
@@ -94,7 +96,7 @@ def evaluate(root: str, model: BlazePose, hog: HogPersonDetector, body: torch.nn
     jm_pos = {p: i for i, p in enumerate(jm.indices)}
     rec: dict[str, list] = {k: [] for k in ("found", "hog_found", "bp_iou", "hog_iou",
                                             "err_h36m", "err_map", "err_box", "size", "scale",
-                                            "swapped")}
+                                            "swapped", "pairs_swapped")}
     for view in iter_views(root):
         a = view.arrays
         gt_box = a["person_box"].astype(np.float64)
@@ -120,14 +122,22 @@ def evaluate(root: str, model: BlazePose, hog: HogPersonDetector, body: torch.nn
         rec["err_map"].append(e_map)
         rec["err_box"].append(_errors(None if res_box is None else res_box.keypoints, h36m,
                                       mapped, jm_pos)[1])
-        swapped = False
+        swapped, pairs = False, 0
         if res is not None:
             kp = res.keypoints.astype(np.float64)
             flipped = kp[list(BLAZEPOSE_FLIP)]
             straight = np.median([np.linalg.norm(kp[p] - mapped[jm_pos[p]]) for p in LIMBS])
             crossed = np.median([np.linalg.norm(flipped[p] - mapped[jm_pos[p]]) for p in LIMBS])
             swapped = bool(crossed < 0.5 * straight)
+            for group in ("hips", "knees", "ankles", "shoulders", "elbows", "wrists"):
+                i, j = (BLAZEPOSE_NAMES.index(n) for n in GROUPS[group])
+                same = (np.linalg.norm(kp[i] - mapped[jm_pos[i]])
+                        + np.linalg.norm(kp[j] - mapped[jm_pos[j]]))
+                cross = (np.linalg.norm(kp[j] - mapped[jm_pos[i]])
+                         + np.linalg.norm(kp[i] - mapped[jm_pos[j]]))
+                pairs += int(cross < 0.5 * same and same - cross > 0.1 * size)
         rec["swapped"].append(swapped)
+        rec["pairs_swapped"].append(pairs)
     return {k: np.asarray(v) for k, v in rec.items()}
 
 
@@ -176,6 +186,42 @@ def timing(views: list[np.ndarray], boxes: list[tuple[float, ...]], threads: int
             med(lambda i: hog(views[i]))]
 
 
+def throughput(views: list[np.ndarray], workers: int) -> float:
+    """Views per second of `BlazePose()(view)` over all views with `workers` threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    model = BlazePose()
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(model, views[:workers]))  # warm each thread's interpreters
+        t0 = time.perf_counter()
+        list(pool.map(model, views))
+    return len(views) / (time.perf_counter() - t0)
+
+
+def batch_timing(repeats: int = 5) -> list[tuple[int, float]]:
+    """Median ms per region of the landmark model run on batches of 1 and 4 regions."""
+    from ai_edge_litert.interpreter import Interpreter
+
+    from model.keypoints.runtime import LANDMARK_PATH
+
+    out = []
+    x = np.random.default_rng(0).random((1, 256, 256, 3), dtype=np.float32)
+    for n in (1, 4):
+        it = Interpreter(model_path=str(LANDMARK_PATH), num_threads=1)
+        idx = it.get_input_details()[0]["index"]
+        it.resize_tensor_input(idx, [n, 256, 256, 3])
+        it.allocate_tensors()
+        batch = np.repeat(x, n, axis=0)
+        times = []
+        for _ in range(repeats + 1):
+            t0 = time.perf_counter()
+            it.set_tensor(idx, batch)
+            it.invoke()
+            times.append((time.perf_counter() - t0) / n)
+        out.append((n, 1e3 * float(np.median(times[1:]))))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", help="synthetic sets made with --full-images")
@@ -190,7 +236,8 @@ def main() -> None:
              f"{platform.release()}. Load average at the start: "
              + " / ".join(f"{x:.1f}" for x in os.getloadavg()) + " (the machine is shared).",
              "", "Commands:", "", "```"]
-    lines += [*COMMANDS, "```", "", " ".join((__doc__ or "").split("\n\n")[2].split()), ""]
+    lines += [*COMMANDS, "```", "", " ".join(next(p for p in (__doc__ or "").split("\n\n")
+                                           if p.startswith("Per view")).split()), ""]
     detect_rows: list[str] = []
     sections: list[str] = []
     for root in args.roots:
@@ -202,7 +249,9 @@ def main() -> None:
             f"| {name} | {n} | {100 * r['found'].mean():.1f}% | "
             f"{100 * (r['bp_iou'] >= 0.5).mean():.1f}% | {np.median(r['bp_iou']):.2f} | "
             f"{100 * r['hog_found'].mean():.1f}% | {100 * (r['hog_iou'] >= 0.5).mean():.1f}% | "
-            f"{np.median(r['hog_iou']):.2f} | {100 * r['swapped'][r['found']].mean():.1f}% |")
+            f"{np.median(r['hog_iou']):.2f} | {100 * r['swapped'][r['found']].mean():.1f}% | "
+            f"{100 * (r['pairs_swapped'][r['found']] > 0).mean():.1f}% | "
+            f"{100 * r['pairs_swapped'][r['found']].sum() / (6 * r['found'].sum()):.1f}% |")
         sections += [f"## {name}", "", f"{n} views ({time.perf_counter() - t0:.0f} s).", ""]
         head = ("| group | median px at 256 | PCK 5% | PCK 10% | PCK 5%, all views | "
                 "PCK 10%, all views |\n|---|---:|---:|---:|---:|---:|")
@@ -212,8 +261,10 @@ def main() -> None:
             sections += [f"{title}:", "", head, *_group_rows(r, key), ""]
     lines += ["## Person boxes", "",
               "| set | views | BlazePose finds | BlazePose IoU >= 0.5 | median IoU | HOG finds | "
-              "HOG IoU >= 0.5 | median IoU | left/right swapped (BlazePose) |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|", *detect_rows, "", *sections]
+              "HOG IoU >= 0.5 | median IoU | BlazePose views all swapped | views with a pair "
+              "swapped | pairs swapped |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+              *detect_rows, "", *sections]
     views, boxes = [], []
     for view in iter_views(args.roots[-1]):
         views.append(view.image)
@@ -230,6 +281,12 @@ def main() -> None:
     for threads in (1, 2):
         t = timing(views, boxes, threads)
         lines.append(f"| {threads} | " + " | ".join(f"{x:.1f}" for x in t) + " |")
+    lines += ["", "Throughput of the whole no-box call, 1 LiteRT thread per interpreter: "
+              + ", ".join(f"{w} worker thread{'s' if w > 1 else ''} {throughput(views, w):.1f} "
+                          "views/s" for w in (1, 2)) + ".",
+              "", "Batching the landmark model (`resize_tensor_input` to N regions, 1 thread; "
+              "outputs equal to the one-region ones): ms per region "
+              + ", ".join(f"batch {n} {ms:.1f}" for n, ms in batch_timing()) + "."]
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

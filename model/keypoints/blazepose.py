@@ -2,7 +2,10 @@
 
 Two LiteRT models from MediaPipe (`assets/`, Apache-2.0): the detector finds the person and
 two alignment keypoints that give a rotated region; the landmark model reads that region.
-With a box given, the detector is skipped and the region is the box's upright square.
+With a box given, the detector is skipped and the region is the box's upright square. Then,
+by default, the landmark model runs once more on the region its own two auxiliary landmarks
+give (as MediaPipe tracks a person between video frames): on the renders this lowered the
+median error (assets/JOINT_MAP.md, bench/results/keypoints.md).
 """
 
 from __future__ import annotations
@@ -54,9 +57,13 @@ class KeypointConfig:
     min_image_side: int = 32  # pixels; a smaller side (a 1x1 image, a 1x3000 strip) gives None
     max_aspect: float = 8.0  # longer / shorter side above which the image gives None
     tile_search: bool = True  # when the whole image shows nobody, search half-size tiles
-    box_roi_scale: float = 1.37  # landmark region side / a given box's longer side (measured:
-    # the detector's region over the true box, median on renders; assets/JOINT_MAP.md)
-    box_margin: tuple[float, float, float, float] = (0.037, 0.087, 0.036, 0.028)
+    max_roi_scale: float = 3.0  # a detection whose region is larger than this x the image's
+    # longer side is dropped (a 1000 px render gave a 0.58 detection with a 4,466 px region)
+    refine_passes: int = 1  # extra landmark passes, each on the region its predecessor's
+    # two auxiliary landmarks give (MediaPipe's tracking region, pose_landmarks_to_roi.pbtxt)
+    box_roi_scale: float = 1.36  # landmark region side / a given box's longer side (measured:
+    # the no-box path's final landmark region over the true box, median on renders; JOINT_MAP.md)
+    box_margin: tuple[float, float, float, float] = (0.037, 0.088, 0.036, 0.028)
     # the person box is the keypoints' box grown by these fractions of its larger extent
     # (left, top, right, bottom): the keypoints are joints, the box holds the surface (the
     # medians measured on renders, assets/JOINT_MAP.md)
@@ -133,6 +140,9 @@ class BlazePose:
         if not detections:
             return None
         best = remove_letterbox(detections[0], padding, w, h)
+        roi = roi_from_alignment(best.keypoints[0], best.keypoints[1])
+        if not (2.0 <= roi.size <= self.config.max_roi_scale * max(h, w)):
+            return None  # degenerate, or a region far larger than the image: not a person
         return best.keypoints, best.score
 
     def _tiles(self, height: int, width: int) -> list[tuple[int, int, int]]:
@@ -175,10 +185,7 @@ class BlazePose:
         if found is None:
             return None
         keypoints, score = found
-        roi = roi_from_alignment(keypoints[0], keypoints[1])
-        if not (np.isfinite(roi.size) and roi.size >= 2.0):
-            return None
-        return roi, score
+        return roi_from_alignment(keypoints[0], keypoints[1]), score
 
     def landmarks(self, image: np.ndarray, roi: Roi) -> Landmarks:
         """Run the landmark model on one region.
@@ -219,7 +226,8 @@ class BlazePose:
         Args:
             image: (H, W, 3) uint8 RGB.
             box: optional x1, y1, x2, y2 of the person, pixels; when given the detector is
-                skipped and the landmark model reads the box's upright square.
+                skipped and the landmark model reads the box's upright square (then
+                `config.refine_passes` more passes, as without a box).
 
         Returns:
             The person, or None when there is none (also for images too small or too
@@ -247,12 +255,32 @@ class BlazePose:
         lm = self.landmarks(image, roi)
         if not (lm.score >= self.config.min_pose_score and np.isfinite(lm.keypoints).all()):
             return None
+        for _ in range(self.config.refine_passes):
+            better = self._refine(image, lm)
+            if better is None:
+                break
+            roi, lm = better
         person = self._box_from_keypoints(lm, w, h)
         if person is None:
             return None
         return PoseResult(box=person, score=lm.score, detector_score=detector_score,
                           keypoints=lm.keypoints, visibility=lm.visibility,
                           presence=lm.presence, world_landmarks=lm.world, roi=roi)
+
+    def _refine(self, image: np.ndarray, lm: Landmarks) -> tuple[Roi, Landmarks] | None:
+        """One more landmark pass on the region from `lm`'s auxiliary landmarks (hip centre and
+        scale point, aligned as the detector's keypoints 0 and 1), or None when that region
+        is degenerate or the new pass loses the person."""
+        if not np.isfinite(lm.auxiliary).all():
+            return None
+        roi = roi_from_alignment(lm.auxiliary[0].astype(np.float64),
+                                 lm.auxiliary[1].astype(np.float64))
+        if not roi.size >= 2.0:
+            return None
+        new = self.landmarks(image, roi)
+        if not (new.score >= self.config.min_pose_score and np.isfinite(new.keypoints).all()):
+            return None
+        return roi, new
 
     def _roi_from_user_box(self, box: Box, width: int, height: int) -> Roi | None:
         try:

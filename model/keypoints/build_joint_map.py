@@ -30,6 +30,7 @@ from model.body import fitting
 from model.body.joints import H36M_JOINT_NAMES, SMPL_JOINT_NAMES
 from model.keypoints.blazepose import BlazePose, PoseResult
 from model.keypoints.joint_map import (
+    BLAZEPOSE_FLIP,
     BLAZEPOSE_NAMES,
     BLAZEPOSE_TO_H36M,
     BLAZEPOSE_TO_SMPL,
@@ -194,8 +195,8 @@ def box_statistics(data: dict[str, np.ndarray]) -> str:
         ratios.append(size / max(box[2] - box[0], box[3] - box[1]))
     m = np.median(np.asarray(margins), axis=0)
     return (f"Box: median margins of the true box beyond the keypoints' box (left, top, right, "
-            f"bottom, fraction of its extent) {np.round(m, 3).tolist()}; median detector "
-            f"region side / true box longer side {float(np.median(ratios)):.3f}.")
+            f"bottom, fraction of its extent) {np.round(m, 3).tolist()}; median final "
+            f"landmark region side / true box longer side {float(np.median(ratios)):.3f}.")
 
 
 def build(root: str | Path, out_path: Path = JOINT_MAP_PATH, folds: int = 5, seed: int = 0
@@ -204,7 +205,8 @@ def build(root: str | Path, out_path: Path = JOINT_MAP_PATH, folds: int = 5, see
 
     Each point's error is measured by `folds`-fold cross-validation over samples, for the
     fitted regressor (projecting its 3D point) and for the joint the point names. A point
-    whose named joint does at least as well keeps that joint's row of the body's regressor
+    whose named joint does at least as well (judged for a left/right pair together, so both
+    sides get the same kind of row) keeps that joint's row of the body's regressor
     (SMPL `J_regressor`, or the H36M one for the nose); the others get the fitted row,
     refitted on all samples.
 
@@ -228,30 +230,43 @@ def build(root: str | Path, out_path: Path = JOINT_MAP_PATH, folds: int = 5, see
     scale = data["scale"][:, None]
     uv = data["uv"] * scale[:, :, None]  # (N, M, 2) px at 256
     verts = data["cam_vertices"].astype(np.float64)
-    rows, table, sigma, smpl_j, h36m_j = [], [], [], [], []
+    e_reg, e_joint, oks, cands = {}, {}, {}, {}
     for p in USED:
         ok = found & (data["presence"][:, p] >= 0.5)
         target = data["keypoints"][:, p] * scale  # (N, 2)
-        cand = candidates(rest, rest_joints, p)
+        cands[p], oks[p] = candidates(rest, rest_joints, p), ok
         err_reg = []
         for f in range(folds):
-            w = robust_fit(uv[ok & (fold != f)], target[ok & (fold != f)], cand)
+            w = robust_fit(uv[ok & (fold != f)], target[ok & (fold != f)], cands[p])
             test = np.where(ok & (fold == f))[0]
             pts = np.einsum("m,nmc->nc", w, verts[test])  # (n, 3) camera frame
             reg2d = np.stack([project(data["k"][i], x[None])[0] for i, x in zip(test, pts,
                                                                                  strict=True)])
             err_reg.append(np.linalg.norm(reg2d * scale[test] - target[test], axis=1))
-        e_reg = np.concatenate(err_reg)
+        e_reg[p] = np.concatenate(err_reg)
         j, h = BLAZEPOSE_TO_SMPL.get(p, -1), BLAZEPOSE_TO_H36M.get(p, -1)
         named = data["smpl2d"][ok, j] if j >= 0 else data["h36m2d"][ok, h] if h >= 0 else None
-        e_joint = (np.array([]) if named is None
-                   else np.linalg.norm(named * scale[ok] - target[ok], axis=1))
-        use_joint = len(e_joint) > 0 and _median(e_joint) <= _median(e_reg)
+        e_joint[p] = (np.array([]) if named is None
+                      else np.linalg.norm(named * scale[ok] - target[ok], axis=1))
+
+    def joint_wins(p: int) -> bool:
+        """The named joint does at least as well, judged on the left/right pair together."""
+        pair = {p, BLAZEPOSE_FLIP[p]}
+        if any(len(e_joint[q]) == 0 for q in pair):
+            return False
+        return bool(np.mean([_median(e_joint[q]) for q in pair])
+                    <= np.mean([_median(e_reg[q]) for q in pair]))
+
+    rows, table, sigma, smpl_j, h36m_j = [], [], [], [], []
+    for p in USED:
+        ok, target = oks[p], data["keypoints"][:, p] * scale
+        j, h = BLAZEPOSE_TO_SMPL.get(p, -1), BLAZEPOSE_TO_H36M.get(p, -1)
+        use_joint = joint_wins(p)
         if use_joint:
             rows.append(jreg[j] if j >= 0 else hreg[h])
         else:
-            rows.append(robust_fit(uv[ok], target[ok], cand))
-        sigma.append(_median(e_joint) if use_joint else _median(e_reg))
+            rows.append(robust_fit(uv[ok], target[ok], cands[p]))
+        sigma.append(_median(e_joint[p]) if use_joint else _median(e_reg[p]))
         smpl_j.append(j)
         h36m_j.append(h)
         ref = rest_joints[j] if j >= 0 else hreg[h] @ rest if h >= 0 else None
@@ -259,8 +274,8 @@ def build(root: str | Path, out_path: Path = JOINT_MAP_PATH, folds: int = 5, see
                   " / ".join(f"{1e3 * d:+.0f}" for d in rows[-1] @ rest - ref))
         joint = (SMPL_JOINT_NAMES[j] if j >= 0 else
                  f"H36M {H36M_JOINT_NAMES[h]}" if h >= 0 else "-")
-        table.append(f"| {BLAZEPOSE_NAMES[p]} | {joint} | {_median(e_joint):.1f} | "
-                     f"{_median(e_reg):.1f} | {np.percentile(e_reg, 90):.1f} | "
+        table.append(f"| {BLAZEPOSE_NAMES[p]} | {joint} | {_median(e_joint[p]):.1f} | "
+                     f"{_median(e_reg[p]):.1f} | {np.percentile(e_reg[p], 90):.1f} | "
                      f"{'joint' if use_joint else 'fitted'} | {offset} | {int(ok.sum())} | "
                      f"{int((rows[-1] > 0).sum())} |")
     regressor = np.stack(rows)

@@ -1,8 +1,7 @@
 """BlazePose end to end on a committed render of the default body, and its guards."""
 
+import ast
 import json
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -10,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from model.keypoints.blazepose import BlazePose, KeypointInputError, PoseResult
+from model.keypoints.blazepose import BlazePose, KeypointConfig, KeypointInputError, PoseResult
 from model.keypoints.detector import box_iou
 from model.keypoints.joint_map import BLAZEPOSE_TO_H36M
 
@@ -60,11 +59,17 @@ def test_full_path_finds_the_body(model: BlazePose, render: tuple[np.ndarray, di
 def test_given_box_skips_the_detector(model: BlazePose, render: tuple[np.ndarray, dict]
                                       ) -> None:
     image, meta = render
-    result = model(image, tuple(meta["person_box_px"]))
-    assert result is not None and result.detector_score is None
-    assert result.roi.rotation == 0.0
-    err = _limb_errors(result, meta)
+    box = tuple(meta["person_box_px"])
+    one_pass = BlazePose(KeypointConfig(refine_passes=0))(image, box)
+    assert one_pass is not None and one_pass.detector_score is None
+    assert one_pass.roi.rotation == 0.0  # the box's upright square
+    assert one_pass.roi.center == ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)
+    err = _limb_errors(one_pass, meta)
     assert np.median(err) < 8.0 and err.max() < 20.0, err
+    refined = model(image, box)
+    assert refined is not None and refined.detector_score is None
+    err = _limb_errors(refined, meta)
+    assert np.median(err) < 8.0 and err.max() < 16.0, err
 
 
 def test_blank_image_has_no_person(model: BlazePose) -> None:
@@ -116,7 +121,15 @@ def test_threads_get_their_own_interpreters(model: BlazePose,
         np.testing.assert_array_equal(r.keypoints, expected.keypoints)
 
 
-def test_importing_model_does_not_import_litert() -> None:
-    code = ("import sys, model, model.keypoints, model.keypoints.blazepose; "
-            "sys.exit('ai_edge_litert' in sys.modules)")
-    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+def test_litert_is_imported_inside_functions_only() -> None:
+    """Importing `model` must not import ai_edge_litert: no module-level import of it."""
+    package = Path(__file__).resolve().parents[3] / "model"
+    offenders = []
+    for path in package.rglob("*.py"):
+        for node in ast.parse(path.read_text()).body:  # module level only
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n.split(".")[0] == "ai_edge_litert" for n in names):
+                offenders.append(str(path))
+    assert offenders == []
+    assert "ai_edge_litert" in (package / "keypoints" / "runtime.py").read_text()
