@@ -1,8 +1,10 @@
 """Admission and deadlines for POST /reconstruct, from the request's first byte to its answer.
 
-`AdmissionMiddleware` is the door. Before the body is read it refuses a request (429 with
-``Retry-After``) when the requests in flight, or their bytes (declared Content-Length, then
-what actually arrived), would pass the limits; the route refuses the views beyond
+`AdmissionMiddleware` is the door. When the requests in flight, or their bytes (declared
+Content-Length, then what actually arrived), are at their limits, a new request waits at the
+door in FIFO order, its body unread (a socket is all it costs), up to ``max_waiting``
+requests; beyond that, or when the forecast below says it could not make its deadline, it is
+refused at once (429 with ``Retry-After``). The route refuses the views beyond
 ``max_inflight_views`` once it knows how many a request carries, before decoding any. Every
 admitted request holds a `Ticket` until its answer has been sent: its stage (receiving,
 decoding, queued, responding), its bytes and views, and its deadline, which starts at the
@@ -21,6 +23,7 @@ under a burst the service spends its time on requests that can still make it.
 import asyncio
 import json
 import time
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -42,6 +45,15 @@ class Expired(Exception):
     def __init__(self, stage: str) -> None:
         super().__init__(f"the deadline passed before {stage}")
         self.stage = stage
+
+
+@dataclass(eq=False)
+class _Waiter:
+    """A request at the door, its body unread, waiting for room in flight."""
+
+    wake: "asyncio.Future[None]"
+    declared_bytes: int
+    arrived: float
 
 
 @dataclass(eq=False)
@@ -91,6 +103,7 @@ class Admission:
     max_bytes: int
     timeout_s: float
     retry_after_s: int
+    max_waiting: int = 0
     decode_threads: int = 1
     metrics: Metrics = field(default_factory=Metrics)
 
@@ -99,6 +112,8 @@ class Admission:
         self.views = 0
         self.bytes = 0
         self._cost: dict[str, float] = {}  # moving average, seconds per view: decode, compute
+        self._views_per_request: float | None = None  # moving average of admitted requests
+        self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
 
     def observe(self, stage: Literal["decode", "compute"], seconds: float, views: int) -> None:
         """Record what `views` views cost at `stage` (a served request's decode, a batch)."""
@@ -123,20 +138,74 @@ class Admission:
                             "retry after Retry-After seconds", None,
                             headers={"Retry-After": str(self.retry_after_s)})
 
-    def refusal(self, declared_bytes: int) -> ServiceError | None:
-        """Why a new request cannot come in now, or None."""
+    def _full(self, declared_bytes: int) -> str | None:
+        """Which in-flight limit a new request of `declared_bytes` would pass, or None."""
         if self.requests >= self.max_requests:
-            return self._busy(f"{self.requests} requests in flight, the limit is "
-                              f"{self.max_requests}", "inflight_requests")
+            return "inflight_requests"
         if self.bytes > 0 and self.bytes + declared_bytes > self.max_bytes:
-            return self._busy(f"{self.bytes} bytes in flight, the limit is {self.max_bytes}",
-                              "inflight_bytes")
+            return "inflight_bytes"
         return None
 
-    @contextmanager
-    def admit(self, declared_bytes: int) -> Iterator[Ticket]:
+    def _forecast_s(self, position: int) -> float | None:
+        """Seconds until a request `position` places behind the door is through, if known."""
+        spv = self.seconds_per_view()
+        if spv is None or self._views_per_request is None:
+            return None
+        return (self.views + (position + 1) * self._views_per_request) * spv
+
+    async def wait_for_room(self, declared_bytes: int, arrived: float) -> None:
+        """Return once a request that arrived at `arrived` may be admitted.
+
+        Waits in FIFO order, its body unread, while the requests or bytes in flight are at
+        their limits, up to ``max_waiting`` requests; the caller bounds the wait by the
+        deadline. Raises `ServiceError` 429 when the waiting room is full or the forecast says
+        the request could not make its deadline (checked on arrival and whenever a request
+        leaves).
+        """
+        full = self._full(declared_bytes)
+        if full is None and not self._waiting:
+            return
+        if len(self._waiting) >= self.max_waiting:
+            reason = "waiting_requests" if self.max_waiting or full is None else full
+            raise self._busy(f"{self.requests} requests in flight and {len(self._waiting)} "
+                             f"waiting, the limits are {self.max_requests} and "
+                             f"{self.max_waiting}", reason)
+        forecast = self._forecast_s(len(self._waiting))
+        if forecast is not None and forecast > self.timeout_s - (time.monotonic() - arrived):
+            raise self._busy(f"the work ahead would take about {forecast:.1f} s, past this "
+                             "request's deadline", "deadline_forecast")
+        waiter = _Waiter(asyncio.get_running_loop().create_future(), declared_bytes, arrived)
+        self._waiting.append(waiter)
+        self.metrics.waiting_requests.set(len(self._waiting))
+        try:
+            while True:
+                await waiter.wake
+                if self._waiting[0] is waiter and self._full(declared_bytes) is None:
+                    return
+                waiter.wake = asyncio.get_running_loop().create_future()
+        finally:
+            self._waiting.remove(waiter)
+            self.metrics.waiting_requests.set(len(self._waiting))
+            self._wake()
+
+    def _wake(self) -> None:
+        """Let the head of the waiting room in if it fits; refuse those that cannot make it."""
         now = time.monotonic()
-        ticket = Ticket(self, now + self.timeout_s, self.timeout_s)
+        for position, waiter in enumerate(self._waiting):
+            if waiter.wake.done():
+                continue
+            forecast = self._forecast_s(position)
+            if forecast is not None and forecast > self.timeout_s - (now - waiter.arrived):
+                waiter.wake.set_exception(self._busy(
+                    f"the work ahead would take about {forecast:.1f} s, past this request's "
+                    "deadline", "deadline_forecast"))
+            elif position == 0 and self._full(waiter.declared_bytes) is None:
+                waiter.wake.set_result(None)
+
+    @contextmanager
+    def admit(self, declared_bytes: int, arrived: float) -> Iterator[Ticket]:
+        """Hold a ticket (deadline from `arrived`) until the request has been answered."""
+        ticket = Ticket(self, arrived + self.timeout_s, self.timeout_s)
         self.requests += 1
         self.metrics.inflight.labels(stage=ticket.stage).inc()
         try:
@@ -148,6 +217,7 @@ class Admission:
             self.bytes -= ticket.bytes
             self.metrics.inflight.labels(stage=ticket.stage).dec()
             self._update()
+            self._wake()
 
     def add_bytes(self, ticket: Ticket, n: int) -> None:
         self.bytes += n
@@ -165,6 +235,8 @@ class Admission:
                              "deadline_forecast")
         self.views += n
         ticket.views += n
+        old = self._views_per_request
+        self._views_per_request = n if old is None else 0.9 * old + 0.1 * n
         self._update()
 
     def _update(self) -> None:
@@ -204,12 +276,21 @@ class AdmissionMiddleware:
         if scope["type"] != "http" or scope["path"] != self.path:
             await self.app(scope, receive, send)
             return
+        arrived = time.monotonic()
         declared = _content_length(scope)
-        refusal = self.admission.refusal(declared)
-        if refusal is not None:  # the body is never read
+        try:
+            async with asyncio.timeout(self.admission.timeout_s + DEADLINE_MARGIN_S):
+                await self.admission.wait_for_room(declared, arrived)
+        except ServiceError as refusal:  # the body is never read
             await _send_error(send, refusal)
             return
-        with self.admission.admit(declared) as ticket:
+        except TimeoutError:
+            self.admission.metrics.expired.labels(stage="waiting", reason="deadline").inc()
+            await _send_error(send, ServiceError(
+                504, "deadline_exceeded", f"the request's deadline of "
+                f"{self.admission.timeout_s:g} s passed while it waited to be admitted"))
+            return
+        with self.admission.admit(declared, arrived) as ticket:
             scope.setdefault("state", {})["ticket"] = ticket
             await self._serve(scope, receive, send, ticket, declared)
 

@@ -177,7 +177,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(AdmissionMiddleware, admission=Admission(
         max_requests=settings.max_inflight_requests, max_views=settings.max_inflight_views,
         max_bytes=settings.max_inflight_bytes, timeout_s=settings.request_timeout_s,
-        retry_after_s=settings.retry_after_s, decode_threads=settings.prepare_threads,
+        retry_after_s=settings.retry_after_s, max_waiting=settings.max_waiting_requests,
+        decode_threads=settings.prepare_threads,
         metrics=metrics))
     app.add_middleware(RequestId)  # every response, a 500 or a door's 429 included, has the id
     app.add_middleware(RequestCounter, metrics=metrics)  # counts every answer, whoever gave it

@@ -46,6 +46,8 @@ class Metrics:
         self.inflight = Gauge("uhmr_inflight_requests_by_stage",
                               "admitted requests by stage (receiving, decoding, queued, "
                               "responding)", ["stage"], registry=r)
+        self.waiting_requests = Gauge("uhmr_waiting_requests", "requests waiting at the door for "
+                                      "room in flight (bodies unread)", registry=r)
         self.inflight_requests = Gauge("uhmr_inflight_requests", "admitted requests in flight",
                                        registry=r)
         self.inflight_views = Gauge("uhmr_inflight_views", "views of the requests in flight",

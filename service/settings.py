@@ -53,8 +53,11 @@ class Settings(BaseSettings):
     max_queued_views: int = Field(
         default=256, ge=1, description="views waiting in the queue; beyond it 429 at once")
     max_inflight_requests: int = Field(
-        default=64, ge=1, description="requests admitted at once, from first byte to answer; "
-                                      "beyond it 429 before the body is read")
+        default=64, ge=1, description="requests admitted at once (body read, decoded, queued, "
+                                      "computed); beyond it requests wait at the door")
+    max_waiting_requests: int = Field(
+        default=512, ge=0, description="requests waiting at the door (bodies unread) while the "
+                                       "in-flight limits are reached; beyond it 429 at once")
     max_inflight_views: int = Field(
         default=256, ge=1, description="views of the admitted requests; beyond it 429 before "
                                        "decoding")

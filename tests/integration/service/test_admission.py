@@ -26,7 +26,7 @@ def test_a_full_queue_holds_decoded_requests_and_the_door_refuses_the_rest(
         tiny_body: Path) -> None:
     settings = tiny_settings(tiny_body, max_queued_views=3, max_batch_views=1,
                              max_batch_delay_ms=0.0, retry_after_s=2, detector=False,
-                             max_inflight_requests=12)
+                             max_inflight_requests=12, max_waiting_requests=0)
     with live_server(create_app(settings)) as url:
         async def main() -> list[httpx.Response]:
             async with httpx.AsyncClient(base_url=url, timeout=120,

@@ -48,7 +48,8 @@ def _open_slow_request(url: str, body_len: int = 10_000) -> socket.socket:
 
 
 def test_admission_counts_a_request_from_its_first_byte(tiny_body: Path) -> None:
-    settings = tiny_settings(tiny_body, max_inflight_requests=1, retry_after_s=3)
+    settings = tiny_settings(tiny_body, max_inflight_requests=1, max_waiting_requests=0,
+                             retry_after_s=3)
     with live_server(create_app(settings)) as url:
         slow = _open_slow_request(url)
         deadline = time.monotonic() + 10
@@ -73,6 +74,29 @@ def test_admission_counts_a_request_from_its_first_byte(tiny_body: Path) -> None
         metrics = httpx.get(url + "/metrics").text
         assert _metric(metrics, 'uhmr_rejections_total{reason="inflight_requests"}') == 1
         assert _metric(metrics, "uhmr_inflight_requests") == 0
+
+
+def test_a_request_waits_at_the_door_until_a_slot_frees(tiny_body: Path) -> None:
+    settings = tiny_settings(tiny_body, max_inflight_requests=1, max_waiting_requests=4)
+    with live_server(create_app(settings)) as url:
+        slow = _open_slow_request(url)
+        result: dict[str, Any] = {}
+
+        def post() -> None:
+            result["r"] = httpx.post(url + "/reconstruct", files=_files(1),
+                                     params={"mesh": "none"}, timeout=30)
+
+        waiting = threading.Thread(target=post)
+        waiting.start()
+        deadline = time.monotonic() + 10
+        while _metric(httpx.get(url + "/metrics").text, "uhmr_waiting_requests") != 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert "r" not in result  # held at the door, its body unread
+        slow.close()
+        waiting.join(30)
+        assert result["r"].status_code == 200, result["r"].text
+        assert _metric(httpx.get(url + "/metrics").text, "uhmr_waiting_requests") == 0
 
 
 def test_views_in_flight_are_bounded(tiny_body: Path) -> None:
@@ -161,8 +185,8 @@ def test_a_disconnected_clients_request_is_cancelled(
 
 def test_a_burst_is_answered_within_the_limits(tiny_body: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
-    settings = tiny_settings(tiny_body, max_inflight_requests=4, detector=False,
-                             max_batch_delay_ms=5.0)
+    settings = tiny_settings(tiny_body, max_inflight_requests=4, max_waiting_requests=6,
+                             detector=False, max_batch_delay_ms=5.0)
     with live_server(create_app(settings)) as url:
         admission_peak = {"n": 0}
         app_state = running_apps[url].state.uhmr
@@ -198,11 +222,12 @@ def test_a_burst_is_answered_within_the_limits(tiny_body: Path,
             return responses
 
         codes = [r.status_code for r in asyncio.run(burst())]
-        assert set(codes) <= {200, 429} and codes.count(200) >= 4, codes
+        assert set(codes) <= {200, 429} and codes.count(200) >= 4 + 6, codes
         assert 429 in codes and admission_peak["n"] <= 4
         assert all(v <= 4 * 2 for v in batch_views)  # never more than the admitted views
         metrics = httpx.get(url + "/metrics").text
-        assert _metric(metrics, 'uhmr_rejections_total{reason="inflight_requests"}') == (
-            codes.count(429))
+        refused = sum(_metric(metrics, f'uhmr_rejections_total{{reason="{r}"}}')
+                      for r in ("waiting_requests", "deadline_forecast"))
+        assert refused == codes.count(429)
         assert _metric(metrics, "uhmr_inflight_requests") == 0
         monkeypatch.undo()

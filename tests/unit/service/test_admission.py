@@ -1,5 +1,8 @@
 """Admission's bookkeeping: limits in requests, bytes and views, the forecast, release."""
 
+import asyncio
+import time
+
 import pytest
 
 from service.admission import Admission, Expired
@@ -15,16 +18,37 @@ def _admission(**kw: float) -> Admission:
 
 def test_limits_and_release() -> None:
     a = _admission()
-    with a.admit(600) as t1:
-        assert a.refusal(300) is None
-        with a.admit(300) as t2:
-            refused = a.refusal(10)
-            assert refused is not None and refused.status == 429  # two requests in flight
+    with a.admit(600, time.monotonic()) as t1:
+        assert a._full(300) is None
+        with a.admit(300, time.monotonic()) as t2:
+            assert a._full(10) == "inflight_requests"
             t1.add_views(6)
             with pytest.raises(ServiceError, match="views in flight"):
                 t2.add_views(5)
-        assert a.refusal(500) is not None  # 600 + 500 bytes > 1000
+        assert a._full(500) == "inflight_bytes"  # 600 + 500 bytes > 1000
     assert (a.requests, a.views, a.bytes) == (0, 0, 0)
+
+
+def test_the_door_queues_in_order_and_refuses_beyond_the_waiting_room() -> None:
+    async def main() -> list[str]:
+        a = _admission(max_requests=1, max_waiting=2, timeout_s=10.0)
+        order: list[str] = []
+
+        async def request(name: str, hold_s: float) -> None:
+            try:
+                await a.wait_for_room(0, time.monotonic())
+            except ServiceError as e:
+                order.append(f"{name}:{e.status}")
+                return
+            with a.admit(0, time.monotonic()):
+                order.append(name)
+                await asyncio.sleep(hold_s)
+
+        await asyncio.gather(request("a", 0.1), request("b", 0.0), request("c", 0.0),
+                             request("d", 0.0))
+        return order
+
+    assert asyncio.run(main()) == ["a", "d:429", "b", "c"]
 
 
 def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
@@ -32,9 +56,9 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
     a.observe("compute", 0.5, 5)  # 0.1 s a view at the forward pass
     a.observe("decode", 0.1, 5)  # 0.02 s a view per thread: not the bottleneck
     assert a.seconds_per_view() == pytest.approx(0.1)
-    with a.admit(0) as t1:
+    with a.admit(0, time.monotonic()) as t1:
         t1.add_views(5)  # nothing ahead: always admitted
-        with a.admit(0) as t2:
+        with a.admit(0, time.monotonic()) as t2:
             with pytest.raises(ServiceError, match="deadline"):
                 t2.add_views(6)  # (5 + 6) x 0.1 s > 1 s
             t2.add_views(4)  # (5 + 4) x 0.1 s fits
@@ -44,7 +68,7 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
 
 def test_an_expired_ticket_stops_the_next_stage() -> None:
     a = _admission(timeout_s=0.0)
-    with a.admit(0) as t:
+    with a.admit(0, time.monotonic()) as t:
         with pytest.raises(Expired) as e:
             t.check("decoding")
         assert e.value.stage == "decoding"
