@@ -57,8 +57,13 @@ class KeypointConfig:
     min_image_side: int = 32  # pixels; a smaller side (a 1x1 image, a 1x3000 strip) gives None
     max_aspect: float = 8.0  # longer / shorter side above which the image gives None
     tile_search: bool = True  # when the whole image shows nobody, search half-size tiles
-    max_roi_scale: float = 3.0  # a detection whose region is larger than this x the image's
-    # longer side is dropped (a 1000 px render gave a 0.58 detection with a 4,466 px region)
+    doubtful_score: float = 0.7  # a whole-image detection below this score whose region
+    doubtful_roi_scale: float = 3.0  # is larger than this x the image's longer side is
+    # dropped (a 1000 px render of a small person gave a 0.58 detection with a 4,466 px
+    # region, and the tiles then found the person; a portrait's region reaches far below the
+    # frame, 3.4x for grace_hopper, but it scores 0.81)
+    max_roi_scale: float = 6.0  # any region larger than this x the image's longer side is
+    # dropped as degenerate
     refine_passes: int = 1  # extra landmark passes, each on the region its predecessor's
     # two auxiliary landmarks give (MediaPipe's tracking region, pose_landmarks_to_roi.pbtxt)
     box_roi_scale: float = 1.36  # landmark region side / a given box's longer side (measured:
@@ -162,9 +167,10 @@ class BlazePose:
         """Run the detector alone.
 
         The detector reads the whole image letterboxed to 224 px, where a person under about
-        a quarter of the image height is too small for it; when it finds nobody and
-        `config.tile_search` is on, it reads overlapping square tiles of half the longer side
-        (9 for a square image) and keeps the best detection.
+        a quarter of the image height is too small for it; when it finds nobody (or only a
+        doubtful detection, see `KeypointConfig.doubtful_score`) and `config.tile_search` is
+        on, it reads overlapping square tiles of half the longer side (9 for a square image)
+        and keeps the best-scoring detection.
 
         Args:
             image: (H, W, 3) uint8 RGB.
@@ -176,8 +182,13 @@ class BlazePose:
         h, w = image.shape[:2]
         if not self._usable(h, w):
             return None
+        c = self.config
         found = self._detect_once(image)
-        if found is None and self.config.tile_search:
+        if found is not None and found[1] < c.doubtful_score:
+            size = roi_from_alignment(found[0][0], found[0][1]).size
+            if size > c.doubtful_roi_scale * max(h, w):
+                found = None  # a weak detection with a region much larger than the image
+        if found is None and c.tile_search:
             for x0, y0, side in self._tiles(h, w):
                 tile = self._detect_once(image[y0:y0 + side, x0:x0 + side])
                 if tile is not None and (found is None or tile[1] > found[1]):

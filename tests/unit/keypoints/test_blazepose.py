@@ -133,3 +133,18 @@ def test_litert_is_imported_inside_functions_only() -> None:
                 offenders.append(str(path))
     assert offenders == []
     assert "ai_edge_litert" in (package / "keypoints" / "runtime.py").read_text()
+
+
+def test_tile_search_finds_a_small_person(model: BlazePose,
+                                          render: tuple[np.ndarray, dict]) -> None:
+    """The render pasted into a 1280 px canvas: too small for the whole-image pass."""
+    image, meta = render
+    canvas = np.full((1280, 1280, 3), 90, np.uint8)
+    x0, y0 = 900, 200
+    canvas[y0:y0 + 256, x0:x0 + 256] = image
+    assert BlazePose(KeypointConfig(tile_search=False))(canvas) is None
+    result = model(canvas)
+    assert result is not None
+    shifted = {**meta, "h36m_joints_px": (np.asarray(meta["h36m_joints_px"]) + [x0, y0]).tolist()}
+    err = _limb_errors(result, shifted)
+    assert np.median(err) < 6.0 and err.max() < 15.0, err
