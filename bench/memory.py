@@ -91,7 +91,7 @@ def main() -> int:
     requests = [make_request(rng, pool) for _ in range(args.requests)]
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    proc = start_server("on", port, {"UHMR_DETECTOR": "true"})
+    proc = start_server("on", port, {"UHMR_DETECTOR": "hog"})
     try:
         asyncio.run(run_load(url, requests[:20], args.clients))  # warm the paths used below
         warm = rss_mib(proc.pid)

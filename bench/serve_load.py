@@ -84,7 +84,7 @@ def free_port() -> int:
 
 
 def start_server(mode: str, port: int, extra_env: dict[str, str]) -> subprocess.Popen[bytes]:
-    env = os.environ | {"UHMR_DETECTOR": "false"} | MODES[mode] | extra_env
+    env = os.environ | {"UHMR_DETECTOR": "none"} | MODES[mode] | extra_env
     proc = subprocess.Popen(
         [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
          "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],

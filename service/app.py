@@ -83,7 +83,6 @@ def _load(state: ServiceState) -> None:
     import torch
 
     from model.inference import Predictor
-    from model.inference.detection import HogPersonDetector
 
     s = state.settings
     if s.torch_threads is not None:
@@ -94,7 +93,7 @@ def _load(state: ServiceState) -> None:
         body_model=s.smpl_file,
         network_config=s.network_config,
         device=s.device,
-        detector=HogPersonDetector() if s.detector else None,
+        detector=s.detector,
     )
     info = predictor.loaded.describe()
     if info["random_weights"]:

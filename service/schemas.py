@@ -44,13 +44,26 @@ class FullImageCameraPublic(BaseModel):
     body_to_camera_translation: Vec3 = Field(description="t of X_cam = R X_body + t, metres")
 
 
+class KeypointsPublic(BaseModel):
+    """BlazePose's 33 points of one view (MediaPipe's order: nose, eyes, ears, mouth,
+    shoulders, elbows, wrists, hands, hips, knees, ankles, heels, toes)."""
+
+    points: list[Vec2] = Field(description="33 (x, y), full-image pixels")
+    visibility: list[float] = Field(description="33 values in (0, 1): in view, not occluded")
+    presence: list[float] = Field(description="33 values in (0, 1): inside the image")
+    score: float = Field(description="the landmark model's confidence that a person is there")
+    detector_score: float | None = Field(
+        None, description="the person detector's score; absent when the box was given")
+
+
 class ViewPublic(BaseModel):
     """One view's results."""
 
     image_size: list[int] = Field(description="(W, H) of the image as decoded, EXIF applied")
     box: list[float] = Field(description="person box used [x1, y1, x2, y2], full-image pixels")
     box_source: Literal["given", "detected", "full_image"] = Field(
-        description="given by the client, found by the HOG detector, or the whole image")
+        description="given by the client, found by the person detector (UHMR_DETECTOR), or "
+                    "the whole image when it found nobody")
     crop_box: list[float] = Field(
         description="the square crop the network read (1.2 x the box's longer side), pixels")
     global_orient_rotmat: Mat3 = Field(description="root orientation in this camera (3x3)")
@@ -62,6 +75,9 @@ class ViewPublic(BaseModel):
     keypoints_2d: list[Vec2] = Field(description="17 H36M joints, full-image pixels")
     joints_3d: list[Vec3] = Field(
         description="17 H36M joints in the full-image camera's frame, metres")
+    detected_keypoints: KeypointsPublic | None = Field(
+        None, description="the keypoint model's 33 points, when it ran on this view (no box "
+                          "and UHMR_DETECTOR=blazepose, or ?keypoints=true)")
 
 
 class TimingPublic(BaseModel):

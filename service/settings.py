@@ -4,7 +4,7 @@ Built in `service.app.create_app`, never at import time; tests pass their own `S
 """
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -30,7 +30,9 @@ class Settings(BaseSettings):
     device: str = Field(default="cpu", description="torch device, e.g. cpu or cuda:0")
     torch_threads: int | None = Field(
         default=None, ge=1, description="torch intra-op threads; default: torch's choice")
-    detector: bool = Field(default=True, description="HOG person box when none is given")
+    detector: Literal["blazepose", "hog", "none"] = Field(
+        default="blazepose", description="person detector for views without a box: blazepose "
+                                         "(box and 33 keypoints), hog (box) or none")
     warmup: bool = Field(default=True, description="warm-up batch before /ready turns 200")
 
     # Limits

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from model.inference.detection import DETECTORS
 from model.inference.errors import InferenceError
 from model.inference.images import decode_image
 from model.inference.outputs import Reconstruction, ViewReconstruction
@@ -47,8 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--network-config", default=None,
                         help="random weights of this UHMRConfig (JSON, file or 'demo')")
     parser.add_argument("--device", default="cpu", help="torch device")
-    parser.add_argument("--no-detector", action="store_true",
-                        help="use the full image, not the HOG detector, for views without a box")
+    parser.add_argument("--detector", choices=DETECTORS, default="blazepose",
+                        help="person detector for views without a box: blazepose (box and 33 "
+                             "keypoints), hog (box) or none (the whole image)")
+    parser.add_argument("--keypoints", action="store_true",
+                        help="also run the keypoint model inside given boxes")
 
 
 def parse_boxes(text: str | None, count: int) -> list[list[float] | None] | None:
@@ -114,7 +118,6 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from model.export.glb import reconstruction_glb
-    from model.inference.detection import HogPersonDetector
 
     files = [p.read_bytes() for p in args.images]
     boxes = parse_boxes(args.boxes, len(files))
@@ -124,10 +127,12 @@ def run(args: argparse.Namespace) -> int:
         body_model=args.body,
         network_config=args.network_config,
         device=args.device,
-        detector=None if args.no_detector else HogPersonDetector(),
+        detector=args.detector,
     )
     try:  # the service's decode-and-crop path, so both give the same result for a file
-        rec = predictor.run([predictor.prepare_files(files, boxes, max_pixels=MAX_PIXELS)])[0]
+        prepared = predictor.prepare_files(files, boxes, max_pixels=MAX_PIXELS,
+                                           with_keypoints=args.keypoints)
+        rec = predictor.run([prepared])[0]
     except InferenceError as e:
         where = "" if e.view is None else f"{args.images[e.view]}: "
         raise SystemExit(f"{where}{e.message} ({e.code})") from e

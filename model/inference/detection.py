@@ -9,7 +9,7 @@ cv2 is imported inside the detector so that importing `model` stays cheap.
 from __future__ import annotations
 
 import threading
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
@@ -20,6 +20,54 @@ class PersonDetector(Protocol):
     """Anything that maps an (H, W, 3) uint8 RGB image to one person box or None."""
 
     def __call__(self, image: np.ndarray) -> Box | None: ...
+
+
+class Pose(Protocol):
+    """One person's keypoints as `model.keypoints.PoseResult` gives them (image pixels)."""
+
+    @property
+    def box(self) -> Box: ...
+    @property
+    def score(self) -> float: ...
+    @property
+    def detector_score(self) -> float | None: ...
+    @property
+    def keypoints(self) -> np.ndarray: ...  # (K, 2)
+    @property
+    def visibility(self) -> np.ndarray: ...  # (K,)
+    @property
+    def presence(self) -> np.ndarray: ...  # (K,)
+
+
+class KeypointDetector(Protocol):
+    """Person box and keypoints of an image, inside a given box when there is one
+    (`model.keypoints.BlazePose`)."""
+
+    def __call__(self, image: np.ndarray, box: Box | None = None) -> Pose | None: ...
+
+
+KEYPOINT_MAX_SIDE = 1280  # without a box, the keypoint model reads the image at this size
+
+DetectorName = Literal["blazepose", "hog", "none"]
+DETECTORS: tuple[DetectorName, ...] = ("blazepose", "hog", "none")
+
+
+def build_detectors(name: DetectorName) -> tuple[PersonDetector | None, KeypointDetector | None]:
+    """(person detector, keypoint model) for a detector name.
+
+    ``blazepose``: MediaPipe's BlazePose (`model.keypoints`, trained on real photographs) finds
+    the person and its 33 keypoints; ``hog``: OpenCV's HOG people detector, box only;
+    ``none``: views without a box use the whole image.
+    """
+    if name == "blazepose":
+        from model.keypoints import BlazePose
+
+        return None, BlazePose()
+    if name == "hog":
+        return HogPersonDetector(), None
+    if name == "none":
+        return None, None
+    raise ValueError(f"unknown detector {name!r}; choose one of {', '.join(DETECTORS)}")
 
 
 class HogPersonDetector:

@@ -18,6 +18,17 @@ class CameraEstimate:
     body_to_camera_translation: np.ndarray  # (3,) t in X_cam = R X_body + t
 
 
+@dataclass(frozen=True)
+class ViewKeypoints:
+    """BlazePose's 33 points of one view (`model.keypoints`), in full-image pixels."""
+
+    points: np.ndarray  # (33, 2) x, y, full-image pixels (BlazePose order)
+    visibility: np.ndarray  # (33,) in (0, 1): in view and not occluded
+    presence: np.ndarray  # (33,) in (0, 1): inside the image
+    score: float  # the landmark model's pose flag in [0, 1]
+    detector_score: float | None  # the person detector's score; None when a box was given
+
+
 @dataclass
 class ViewReconstruction:
     """Per-view results. Shapes: J = 17 H36M joints."""
@@ -34,6 +45,7 @@ class ViewReconstruction:
     full_image_camera: CameraEstimate  # CLIFF camera, intrinsics in full-image pixels
     keypoints_2d: np.ndarray  # (J, 2) full-image pixels (crop camera, mapped exactly)
     joints_3d: np.ndarray  # (J, 3) in the full-image camera's frame, metres
+    detected_keypoints: ViewKeypoints | None = None  # what the keypoint model saw, if it ran
 
 
 @dataclass
@@ -86,6 +98,13 @@ def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
             },
             "keypoints_2d": _rows(v.keypoints_2d),
             "joints_3d": _rows(v.joints_3d),
+            "detected_keypoints": None if v.detected_keypoints is None else {
+                "points": _rows(v.detected_keypoints.points),
+                "visibility": _rows(v.detected_keypoints.visibility),
+                "presence": _rows(v.detected_keypoints.presence),
+                "score": float(v.detected_keypoints.score),
+                "detector_score": v.detected_keypoints.detector_score,
+            },
         })
     return {
         "betas": _rows(rec.betas),

@@ -37,6 +37,7 @@ from model.geometry.camera import (
     project_to_crop,
 )
 from model.geometry.rotation import matrix_to_axis_angle
+from model.inference.detection import KEYPOINT_MAX_SIDE, DetectorName, build_detectors
 from model.inference.errors import InferenceError
 from model.inference.images import MIN_BOX_SIDE_PX, MIN_IMAGE_SIDE_PX, decode_image
 from model.inference.loading import LoadedModel, load_model
@@ -45,11 +46,12 @@ from model.inference.outputs import (
     BoxSource,
     CameraEstimate,
     Reconstruction,
+    ViewKeypoints,
     ViewReconstruction,
 )
 
 if TYPE_CHECKING:
-    from model.inference.detection import PersonDetector
+    from model.inference.detection import KeypointDetector, PersonDetector, Pose
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +83,7 @@ class PreparedView:
     box: Box  # person box used, full-image pixels (x1, y1, x2, y2)
     box_source: BoxSource
     image_size: tuple[int, int]  # full image (W, H), pixels, EXIF orientation applied
+    keypoints: ViewKeypoints | None = None  # the keypoint model's, full-image pixels
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,25 @@ def check_box(box: Box, size: tuple[int, int], view: int) -> None:
             f"{MIN_BOX_SIDE_PX}", "box_too_small", view, "box")
 
 
+def _box_to_decoded(box: Box, sx: float, sy: float) -> Box:
+    """A full-image box in the pixels of a reduced decode (inverse of `_box_to_full`)."""
+    x1, y1, x2, y2 = box
+    return ((x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5,
+            (x2 + 0.5) * sx - 0.5, (y2 + 0.5) * sy - 0.5)
+
+
+def _keypoints_to_full(pose: Pose, sx: float, sy: float) -> ViewKeypoints:
+    points = np.asarray(pose.keypoints, dtype=np.float64)
+    scale = np.array([sx, sy])
+    return ViewKeypoints(
+        points=(points + 0.5) / scale - 0.5,
+        visibility=np.asarray(pose.visibility, dtype=np.float64),
+        presence=np.asarray(pose.presence, dtype=np.float64),
+        score=float(pose.score),
+        detector_score=None if pose.detector_score is None else float(pose.detector_score),
+    )
+
+
 def _box_to_full(box: Box, sx: float, sy: float, w: int, h: int) -> Box:
     """A box in decoded-image pixels -> full-image pixels, clipped to the image."""
     x1, y1, x2, y2 = box
@@ -141,6 +163,9 @@ class Predictor:
         loaded: the network, body model and their description (see `model.loading`).
         device: torch device for the forward pass.
         detector: finds a person box when a view has none; None uses the full image.
+        keypoints: a keypoint model (`model.keypoints.BlazePose`); it is then the person
+            detector for views without a box (their keypoints come with it), and it reads the
+            given box of the others when `prepare` is asked for keypoints.
         channels_last: store conv weights channels-last (NHWC): oneDNN's preferred layout,
             about 1.3x faster on CPU here; results change only by float rounding.
     """
@@ -150,6 +175,7 @@ class Predictor:
         loaded: LoadedModel,
         device: str = "cpu",
         detector: PersonDetector | None = None,
+        keypoints: KeypointDetector | None = None,
         channels_last: bool = True,
     ) -> None:
         self.loaded = loaded
@@ -162,6 +188,7 @@ class Predictor:
         self.body = loaded.body.to(self.device).eval()
         self.input_size = int(loaded.input_size)
         self.detector = detector
+        self.keypoints = keypoints
         faces = loaded.body.faces
         if not isinstance(faces, torch.Tensor):
             raise InferenceError("the body model has no faces tensor")
@@ -175,11 +202,13 @@ class Predictor:
         body_model: Path | None = None,
         network_config: str | None = None,
         device: str = "cpu",
-        detector: PersonDetector | None = None,
+        detector: DetectorName = "none",
     ) -> Predictor:
-        """Load weights (ours, official, the demo checkpoint, or random) and the body model."""
+        """Load weights (ours, official, the demo checkpoint, or random) and the body model;
+        `detector` names the person detector (`model.inference.detection.build_detectors`)."""
         loaded = load_model(checkpoint, official_checkpoint, body_model, network_config)
-        return cls(loaded, device=device, detector=detector)
+        person, keypoints = build_detectors(detector)
+        return cls(loaded, device=device, detector=person, keypoints=keypoints)
 
     # ---- preparation (CPU, thread-safe) -------------------------------------------------
 
@@ -187,12 +216,15 @@ class Predictor:
         """The smallest image scale (<= 1) a view can be decoded at without losing detail.
 
         With a box: the crop (``BOX_EXPAND`` x its longer side) still spans the network's
-        input size. Without one: the detector's working resolution (``max_side``), or, with
-        no detector, the full-image crop at the input size.
+        input size (and the keypoint model's region, 1.36x the box, its 256-pixel input).
+        Without one: the keypoint model's or the detector's working resolution, or, with
+        neither, the full-image crop at the input size.
         """
         w, h = full_size
         if box is not None:
             side = BOX_EXPAND * max(float(box[2]) - float(box[0]), float(box[3]) - float(box[1]))
+        elif self.keypoints is not None:
+            return min(1.0, KEYPOINT_MAX_SIDE / max(w, h))
         elif self.detector is not None:
             max_side = getattr(self.detector, "max_side", None)
             return 1.0 if max_side is None else min(1.0, float(max_side) / max(w, h))
@@ -206,6 +238,7 @@ class Predictor:
         boxes: Sequence[Sequence[float] | None] | None = None,
         max_pixels: int = 25_000_000,
         before_view: Callable[[str], None] | None = None,
+        with_keypoints: bool = False,
     ) -> PreparedRequest:
         """Decode image files and `prepare` them: the one path of the service and the CLI.
 
@@ -219,6 +252,7 @@ class Predictor:
             max_pixels: cap on each image's width x height, read from its header.
             before_view: called with ``"decoding"`` / ``"detection"`` before each view's step
                 (`prepare` too); it may raise to stop (the service: the deadline passed).
+            with_keypoints: also run the keypoint model inside given boxes (see `prepare`).
 
         Raises:
             InferenceError: the first bad view, with its code and index.
@@ -240,7 +274,8 @@ class Predictor:
             decoded = decode_image(data, max_pixels, reduction=scale, view=i)
             images.append(decoded.pixels)
             sizes.append(decoded.size)
-        return self.prepare(images, boxes, full_sizes=sizes, before_view=before_view)
+        return self.prepare(images, boxes, full_sizes=sizes, before_view=before_view,
+                            with_keypoints=with_keypoints)
 
     def prepare(
         self,
@@ -248,6 +283,7 @@ class Predictor:
         boxes: Sequence[Sequence[float] | None] | None = None,
         full_sizes: Sequence[tuple[int, int]] | None = None,
         before_view: Callable[[str], None] | None = None,
+        with_keypoints: bool = False,
     ) -> PreparedRequest:
         """Choose each view's box (given, detected or the full image) and crop it.
 
@@ -259,6 +295,9 @@ class Predictor:
                 Boxes, cameras and keypoints always refer to the full image.
             before_view: called with ``"detection"`` before each view's box is detected and
                 cropped; it may raise to stop.
+            with_keypoints: run the keypoint model inside the given boxes too (about 50 ms a
+                view on a CPU core); views without a box get keypoints whenever the keypoint
+                model is their detector.
 
         Returns:
             The prepared request.
@@ -293,17 +332,7 @@ class Predictor:
             if before_view is not None:
                 before_view("detection")
             given = None if boxes is None else boxes[i]
-            source: BoxSource
-            if given is not None:
-                box, source = _as_box(given, i), "given"
-                check_box(box, (w, h), i)
-            else:
-                found = self.detector(image) if self.detector is not None else None
-                if found is not None:
-                    box = _box_to_full(_as_box(found, i, " (detector)"), sx, sy, w, h)
-                    source = "detected"
-                if found is None or min(box[2] - box[0], box[3] - box[1]) < 1.0:
-                    box, source = (0.0, 0.0, float(w), float(h)), "full_image"
+            box, source, seen = self._locate(image, given, (w, h), i, with_keypoints)
             transform = square_box(box, self.input_size, expand=BOX_EXPAND)
             crop_transform = transform
             if (sx, sy) != (1.0, 1.0):
@@ -315,8 +344,41 @@ class Predictor:
                     transform.size * (sx + sy) / 2.0, self.input_size,
                 )
             crop = normalise_crop(crop_image(image, crop_transform))
-            views.append(PreparedView(crop, transform, box, source, (w, h)))
+            views.append(PreparedView(crop, transform, box, source, (w, h), seen))
         return PreparedRequest(tuple(views))
+
+    def _locate(self, image: np.ndarray, given: Sequence[float] | None,
+                size: tuple[int, int], i: int,
+                with_keypoints: bool) -> tuple[Box, BoxSource, ViewKeypoints | None]:
+        """View i's person box (given, detected or the whole image) and its keypoints.
+
+        `image` may be a reduced decode of the full (W, H) = `size` image; boxes and
+        keypoints come back in full-image pixels.
+        """
+        w, h = size
+        sx, sy = image.shape[1] / w, image.shape[0] / h  # decoded pixels per full pixel
+        box: Box | None = None
+        source: BoxSource = "full_image"
+        if given is not None:
+            box, source = _as_box(given, i), "given"
+            check_box(box, size, i)
+        seen = None
+        if self.keypoints is not None and (given is None or with_keypoints):
+            inside = None if box is None else _box_to_decoded(box, sx, sy)
+            pose = self.keypoints(image, inside)
+            if pose is not None:
+                seen = _keypoints_to_full(pose, sx, sy)
+                if box is None:
+                    box, source = _box_to_full(_as_box(pose.box, i, " (keypoints)"), sx, sy,
+                                               w, h), "detected"
+        elif box is None and self.detector is not None:
+            found = self.detector(image)
+            if found is not None:
+                box, source = _box_to_full(_as_box(found, i, " (detector)"), sx, sy, w, h), \
+                    "detected"
+        if box is None or min(box[2] - box[0], box[3] - box[1]) < 1.0:
+            box, source = (0.0, 0.0, float(w), float(h)), "full_image"
+        return box, source, seen
 
     # ---- the batched forward pass -------------------------------------------------------
 
@@ -392,6 +454,7 @@ class Predictor:
                     ),
                     keypoints_2d=keypoints[i, j].numpy(),
                     joints_3d=(posed[i, j] + full_t[i, j]).numpy(),
+                    detected_keypoints=view.keypoints,
                 ))
             results.append(Reconstruction(
                 betas=betas[i].numpy(),

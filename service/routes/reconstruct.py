@@ -44,7 +44,7 @@ _ERRORS[200] = {
 
 
 def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None,
-             ticket: Ticket) -> "tuple[PreparedRequest, float]":
+             ticket: Ticket, with_keypoints: bool) -> "tuple[PreparedRequest, float]":
     """Decode, validate and crop on a worker thread (never on the event loop).
 
     `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
@@ -63,7 +63,8 @@ def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None,
     boxes = parse_boxes(boxes_text, len(files), s.max_boxes_bytes)
     try:
         prepared = predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels,
-                                           before_view=ticket.check)
+                                           before_view=ticket.check,
+                                           with_keypoints=with_keypoints)
     except InferenceError as e:
         raise view_error(e) from e
     return prepared, time.monotonic() - start
@@ -96,6 +97,9 @@ async def reconstruct(
         examples=['[[250, 60, 390, 440], null]'])] = None,
     mesh: Annotated[Literal["glb", "none"], Query(
         description="glb: include the mesh as base64 GLB; none: parameters only")] = "glb",
+    keypoints: Annotated[bool, Query(
+        description="also run the keypoint model inside given boxes (views without a box get "
+                    "keypoints whenever UHMR_DETECTOR=blazepose); about 50 ms a view")] = False,
     accept: Annotated[str | None, Header(
         description="model/gltf-binary returns the GLB file itself")] = None,
 ) -> Response:
@@ -141,7 +145,7 @@ async def reconstruct(
         ticket.check("decoding")
         ticket.move("decoding")
         prepared, decode_s = await loop.run_in_executor(state.prepare_pool, _prepare, state,
-                                                        files, boxes, ticket)
+                                                        files, boxes, ticket, keypoints)
         ticket.admission.observe("decode", decode_s, len(files))
         ticket.check("queue")
         ticket.move("queued")

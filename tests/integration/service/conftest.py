@@ -30,7 +30,7 @@ def tiny_settings(tiny_body: Path, **overrides: object) -> Settings:
         "smpl_file": tiny_body,
         "network_config": TINY_NETWORK,
         "torch_threads": 1,
-        "detector": True,
+        "detector": "hog",
     }
     return Settings(**(base | overrides))  # type: ignore[arg-type]
 
@@ -74,6 +74,6 @@ def child_server(tiny_body: Path) -> Iterator[tuple[str, Any]]:
     """(URL, Popen) of a server in its own process, HOG on, no API key: for inputs that once
     crashed the process, and for the fuzzer (a native crash shows as the child's exit)."""
     env = {"UHMR_SMPL_FILE": str(tiny_body), "UHMR_NETWORK_CONFIG": TINY_NETWORK,
-           "UHMR_TORCH_THREADS": "1", "UHMR_DETECTOR": "true"}
+           "UHMR_TORCH_THREADS": "1", "UHMR_DETECTOR": "hog"}
     with server_process(env) as running:
         yield running

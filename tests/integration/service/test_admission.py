@@ -25,7 +25,7 @@ def _metric(text: str, line: str) -> float:
 def test_a_full_queue_holds_decoded_requests_and_the_door_refuses_the_rest(
         tiny_body: Path) -> None:
     settings = tiny_settings(tiny_body, max_queued_views=3, max_batch_views=1,
-                             max_batch_delay_ms=0.0, retry_after_s=2, detector=False,
+                             max_batch_delay_ms=0.0, retry_after_s=2, detector="none",
                              max_inflight_requests=12, max_waiting_requests=0)
     with live_server(create_app(settings)) as url:
         async def main() -> list[httpx.Response]:
@@ -51,7 +51,7 @@ def test_a_full_queue_holds_decoded_requests_and_the_door_refuses_the_rest(
 def test_deadline_in_the_queue_gets_504_and_is_not_computed(
         tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     settings = tiny_settings(tiny_body, request_timeout_s=0.6, max_batch_delay_ms=0.0,
-                             detector=False)
+                             detector="none")
     with live_server(create_app(settings)) as url:
         predictor = running_apps[url].state.uhmr.predictor
         real_run = predictor.run
@@ -85,7 +85,7 @@ def test_deadline_in_the_queue_gets_504_and_is_not_computed(
 
 def test_a_failing_batch_fails_its_requests_and_the_service_stays_ready(
         tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    settings = tiny_settings(tiny_body, detector=False)
+    settings = tiny_settings(tiny_body, detector="none")
     with live_server(create_app(settings)) as url:
         predictor = running_apps[url].state.uhmr.predictor
         real_run = predictor.run

@@ -27,7 +27,7 @@ def test_reconstruct_writes_json_glb_and_overlays(tmp_path: Path, tiny_body: Pat
     out = tmp_path / "out"
     proc = _uhmr("reconstruct", *paths, "--boxes", "[[10, 12, 150, 190], null]",
                  "--out", str(out), "--body", str(tiny_body), "--network-config", TINY_NETWORK,
-                 "--no-detector")
+                 "--detector", "none")
     assert proc.returncode == 0, proc.stderr
     assert "RANDOM WEIGHTS" in proc.stderr  # the loud warning reaches the log
     params = json.loads((out / "reconstruction.json").read_text())

@@ -113,7 +113,7 @@ def test_an_expired_request_is_never_decoded_or_computed(
         tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     timeout = 1.0
     settings = tiny_settings(tiny_body, request_timeout_s=timeout, prepare_threads=1,
-                             detector=False)
+                             detector="none")
     with live_server(create_app(settings)) as url:
         state = running_apps[url].state.uhmr
         counts = _counting(monkeypatch, state.predictor)
@@ -152,7 +152,7 @@ def test_an_expired_request_is_never_decoded_or_computed(
 
 def test_a_disconnected_clients_request_is_cancelled(
         tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    settings = tiny_settings(tiny_body, prepare_threads=1, detector=False)
+    settings = tiny_settings(tiny_body, prepare_threads=1, detector="none")
     with live_server(create_app(settings)) as url:
         state = running_apps[url].state.uhmr
         counts = _counting(monkeypatch, state.predictor)
@@ -186,7 +186,7 @@ def test_a_disconnected_clients_request_is_cancelled(
 def test_a_burst_is_answered_within_the_limits(tiny_body: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
     settings = tiny_settings(tiny_body, max_inflight_requests=4, max_waiting_requests=6,
-                             detector=False, max_batch_delay_ms=5.0)
+                             detector="none", max_batch_delay_ms=5.0)
     with live_server(create_app(settings)) as url:
         admission_peak = {"n": 0}
         app_state = running_apps[url].state.uhmr

@@ -142,7 +142,8 @@ def test_cli_and_service_give_the_same_result_for_a_large_jpeg(
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, "-m", "model.cli", "reconstruct", str(path), "--boxes", boxes,
-         "--out", str(out), "--body", str(tiny_body), "--network-config", TINY_NETWORK],
+         "--out", str(out), "--body", str(tiny_body), "--network-config", TINY_NETWORK,
+         "--detector", "hog"],
         cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     local = json.loads((out / "reconstruction.json").read_text())

@@ -16,7 +16,6 @@ from hypothesis import strategies as st
 from PIL import Image
 
 from model.inference import InferenceError, Predictor
-from model.inference.detection import HogPersonDetector
 from tests.integration.service.support import TINY_NETWORK, write_tiny_body
 
 MAX_PIXELS = 4_000_000
@@ -25,8 +24,7 @@ MAX_PIXELS = 4_000_000
 @pytest.fixture(scope="module")
 def predictor(tmp_path_factory: pytest.TempPathFactory) -> Predictor:
     body = write_tiny_body(tmp_path_factory.mktemp("body") / "tiny_body.npz")
-    return Predictor.from_files(body_model=body, network_config=TINY_NETWORK,
-                                detector=HogPersonDetector())
+    return Predictor.from_files(body_model=body, network_config=TINY_NETWORK, detector="hog")
 
 
 @st.composite

@@ -13,9 +13,9 @@ README = Path(__file__).resolve().parents[3] / "README.md"
 def test_environment_with_prefix(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("UHMR_MAX_VIEWS", "4")
     monkeypatch.setenv("UHMR_API_KEYS", " one, two ,")
-    monkeypatch.setenv("UHMR_DETECTOR", "false")
+    monkeypatch.setenv("UHMR_DETECTOR", "none")
     s = Settings()
-    assert s.max_views == 4 and s.api_keys == ("one", "two") and s.detector is False
+    assert s.max_views == 4 and s.api_keys == ("one", "two") and s.detector == "none"
 
 
 def test_inconsistent_settings_are_refused(tmp_path: Path) -> None:
