@@ -24,6 +24,8 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
+import os
 import statistics
 import sys
 import time
@@ -167,6 +169,7 @@ def timing(model: Any, dataset: Any, refiners: dict[str, Any], args: argparse.Na
     counts = view_counts_of(dataset)
     plans = eval_plans(counts, args.timing_views, args.seed)[: args.timing_requests]
     out_times: dict[str, list[float]] = {name: [] for name in refiners}
+    cpu_times: dict[str, list[float]] = {name: [] for name in refiners}
     for p in plans:
         batch = collate_multiview([load_views(dataset, p.index, p.views)])
         rng = np.random.default_rng([args.noise_seed, p.index])
@@ -179,11 +182,14 @@ def timing(model: Any, dataset: Any, refiners: dict[str, Any], args: argparse.Na
                 continue
             inputs = full_image_inputs(batch, out, args.noise_px, args.dropout,
                                        noise[None].float(), drop[None].float(), focal_kind)
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.thread_time()
             refiner.refine(**inputs)
+            cpu_times[name].append(1000.0 * (time.thread_time() - start_cpu))
             out_times[name].append(1000.0 * (time.perf_counter() - start))
     return {name: {"median_ms": statistics.median(t),
-                   "p90_ms": float(np.percentile(t, 90)), "requests": float(len(t))}
+                   "p90_ms": float(np.percentile(t, 90)),
+                   "cpu_median_ms": statistics.median(cpu_times[name]),
+                   "min_ms": min(t), "requests": float(len(t))}
             for name, t in out_times.items() if t}
 
 
@@ -213,11 +219,17 @@ def markdown(results: dict[str, Any], meta: dict[str, Any]) -> str:
                              f"{m['mpjpe_mm'] / base:.3f} {extra}")
         lines.append("")
     lines += [f"## Time of one {meta['timing_views']}-view request (batch 1)", "",
-              "| refiner | iterations | median (ms) | p90 (ms) | requests |",
-              "|---|---:|---:|---:|---:|"]
+              "Wall time of `KeypointRefiner.refine` (median, 90th percentile, fastest) and the "
+              "thread's CPU time (median), one intra-op thread; 1-minute load average "
+              f"{meta.get('load_average', [math.nan] * 2)[0]:.1f} before and "
+              f"{meta.get('load_average', [math.nan] * 2)[1]:.1f} after (2 cores).", "",
+              "| refiner | iterations | wall median (ms) | wall p90 (ms) | wall min (ms) "
+              "| CPU median (ms) | requests |",
+              "|---|---:|---:|---:|---:|---:|---:|"]
     for name, t in results["timing"].items():
         lines.append(f"| {name} | {meta['iterations'][name]} | {t['median_ms']:.1f} | "
-                     f"{t['p90_ms']:.1f} | {t['requests']:.0f} |")
+                     f"{t['p90_ms']:.1f} | {t.get('min_ms', math.nan):.1f} | "
+                     f"{t.get('cpu_median_ms', math.nan):.1f} | {t['requests']:.0f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -291,12 +303,14 @@ def main() -> int:
         first = first or dataset
         args.current = name
         accuracy[name] = evaluate(model, body, dataset, args.views, refiners, args)
+    load_before = os.getloadavg()[0]
     timed = timing(model, first, refiners, args) if args.timing_requests else {}
+    load = (load_before, os.getloadavg()[0])
     meta = {"checkpoint": Path(args.checkpoint).name, "cpu": cpu_name(),
             "torch": torch.__version__, "threads": args.threads,
             "date": time.strftime("%Y-%m-%d"), "command": " ".join(["python", *sys.argv]),
             "noise_px": args.noise_px, "dropout": args.dropout, "max_samples": args.max_samples,
-            "timing_views": args.timing_views,
+            "timing_views": args.timing_views, "load_average": load,
             "iterations": {name: r.config.iterations for name, (_, r) in refiners.items()},
             "config": {name: dataclasses.asdict(r.config) for name, (_, r) in refiners.items()}}
     results = {"accuracy": accuracy, "timing": timed}

@@ -67,14 +67,16 @@ class KeypointBody(nn.Module):
         self.register_buffer("joints_template", j_reg @ body.v_template.double())  # (24, 3)
         self.register_buffer("joints_shapedirs",
                              torch.einsum("jm,mcs->jcs", j_reg, body.shapedirs.double()))
-        rw = reg[:, :, None] * body.lbs_weights.double()[None]  # (K, M, 24) r_ki w_ij
+        support = (reg != 0).any(dim=0).nonzero(as_tuple=True)[0]  # (U,) vertices read
+        reg = reg[:, support]
+        rw = reg[:, :, None] * body.lbs_weights.double()[support][None]  # (K, U, 24) r_ki w_ij
         self.register_buffer("points_template",
-                             torch.einsum("kmj,mc->kjc", rw, body.v_template.double()))
-        self.register_buffer("points_shapedirs",
-                             torch.einsum("kmj,mcs->kjcs", rw, body.shapedirs.double()))
+                             torch.einsum("kmj,mc->kjc", rw, body.v_template.double()[support]))
+        self.register_buffer("points_shapedirs", torch.einsum(
+            "kmj,mcs->kjcs", rw, body.shapedirs.double()[support]))
         posedirs = None
         if body.posedirs is not None:
-            posedirs = torch.einsum("kmj,mcp->kjcp", rw, body.posedirs.double())
+            posedirs = torch.einsum("kmj,mcp->kjcp", rw, body.posedirs.double()[support])
         self.register_buffer("points_posedirs", posedirs)
         self.register_buffer("points_weights", rw.sum(dim=1))  # (K, 24)
         parents = [int(p) for p in body.parents.tolist()]

@@ -30,9 +30,11 @@ equations, and everything runs in float64, so a request's result does not depend
 others in its batch. A request whose objective did not fall keeps the network's estimate.
 """
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -44,9 +46,11 @@ from model.refine.residuals import (
     NUM_BODY_PARAMS,
     NUM_VIEW_PARAMS,
     Problem,
+    Rotations,
     State,
     linearise,
     residuals,
+    rotations,
 )
 
 REFINED = "refined"  # the view's camera (and the shared body) were refined
@@ -133,12 +137,12 @@ class KeypointRefiner:
         zeros = torch.zeros(b, v, 3, dtype=betas.dtype)
         return State(torch.zeros(b, 23, 3, dtype=betas.dtype), betas, zeros, zeros.clone())
 
-    def _prior(self, state: State, problem: Problem, betas0: torch.Tensor, pose: torch.Tensor
+    def _prior(self, state: State, problem: Problem, betas0: torch.Tensor, rots: Rotations
                ) -> torch.Tensor:
-        """The prior terms of the objective (B,); `pose` is ``state.body_pose(problem)``."""
+        """The prior terms of the objective (B,); `rots` is ``rotations(problem, state)``."""
         cfg = self.config
         fit = problem.fit[..., None]  # (B, V, 1)
-        limit = joint_limit_residuals(pose, self.limit_lo, self.limit_hi)
+        limit = joint_limit_residuals(rots.body_pose, self.limit_lo, self.limit_hi)
         return (cfg.pose_weight * state.d_pose.square().sum(dim=(1, 2))
                 + cfg.limit_weight * limit.square().sum(dim=(1, 2))
                 + cfg.betas_weight * state.betas.square().sum(dim=1)
@@ -146,32 +150,41 @@ class KeypointRefiner:
                 + cfg.orient_weight * (fit * state.d_rot.square()).sum(dim=(1, 2))
                 + cfg.translation_weight * (fit * state.d_t.square()).sum(dim=(1, 2)))
 
-    def _prior_normal_equations(self, state: State, problem: Problem, betas0: torch.Tensor,
-                                pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Gauss-Newton Hessian (B, P, P) and gradient (B, P) of the priors, both halved."""
+    def _prior_diagonal(self, problem: Problem) -> torch.Tensor:
+        """(B, P) the quadratic priors' Gauss-Newton Hessian (halved): a constant diagonal."""
         cfg = self.config
         b, v = problem.fit.shape
         fit = problem.fit[..., None]  # (B, V, 1)
-        limit = joint_limit_residuals(pose, self.limit_lo, self.limit_hi)
-        limit_jac = joint_limit_jacobian(pose, state.d_pose, self.limit_lo, self.limit_hi)
-        grad_pose = (cfg.pose_weight * state.d_pose
-                     + cfg.limit_weight * (limit_jac.transpose(-1, -2) @ limit[..., None])[..., 0])
-        grad_betas = cfg.betas_weight * state.betas + cfg.betas_change_weight * (
-            state.betas - betas0)
-        grad_cam = torch.cat([cfg.orient_weight * fit * state.d_rot,
-                              cfg.translation_weight * fit * state.d_t], dim=-1)
-        grad = torch.cat([grad_pose.flatten(1), grad_betas, grad_cam.flatten(1)], dim=1)
-        diag = torch.cat([
+        return torch.cat([
             torch.full((b, 69), cfg.pose_weight, dtype=fit.dtype),
             torch.full((b, 10), cfg.betas_weight + cfg.betas_change_weight, dtype=fit.dtype),
             torch.cat([cfg.orient_weight * fit.expand(b, v, 3),
                        cfg.translation_weight * fit.expand(b, v, 3)], dim=-1).flatten(1),
         ], dim=1)
-        hess = torch.diag_embed(diag)
-        limit_h = cfg.limit_weight * limit_jac.transpose(-1, -2) @ limit_jac  # (B, 23, 3, 3)
-        hess[:, :69, :69] += torch.einsum("bjcd,jk->bjckd", limit_h, self._eye23).reshape(
-            b, 69, 69)
-        return hess, grad
+
+    def _add_prior(self, hess: torch.Tensor, grad: torch.Tensor, diag: torch.Tensor,
+                   state: State, problem: Problem, betas0: torch.Tensor, rots: Rotations
+                   ) -> None:
+        """Add the priors' Hessian (B, P, P) and gradient (B, P), both halved, in place."""
+        cfg = self.config
+        b = hess.shape[0]
+        fit = problem.fit[..., None]  # (B, V, 1)
+        grad_pose = cfg.pose_weight * state.d_pose
+        limit = joint_limit_residuals(rots.body_pose, self.limit_lo, self.limit_hi)
+        if bool((limit != 0).any()):  # a joint beyond its limits (zero terms otherwise)
+            jac = cfg.limit_weight ** 0.5 * joint_limit_jacobian(
+                rots.body_pose, rots.pose_jacobian, self.limit_lo, self.limit_hi)
+            grad_pose = grad_pose + cfg.limit_weight ** 0.5 * (
+                jac.transpose(-1, -2) @ limit[..., None])[..., 0]
+            block = jac.transpose(-1, -2) @ jac  # (B, 23, 3, 3)
+            hess[:, :69, :69] += torch.einsum("bjcd,jk->bjckd", block, self._eye23).reshape(
+                b, 69, 69)
+        grad_betas = cfg.betas_weight * state.betas + cfg.betas_change_weight * (
+            state.betas - betas0)
+        grad_cam = torch.cat([cfg.orient_weight * fit * state.d_rot,
+                              cfg.translation_weight * fit * state.d_t], dim=-1)
+        grad += torch.cat([grad_pose.flatten(1), grad_betas, grad_cam.flatten(1)], dim=1)
+        hess.diagonal(dim1=1, dim2=2).add_(diag)
 
     def refine(
         self,
@@ -202,20 +215,33 @@ class KeypointRefiner:
                 normalises the residuals; None takes the extent of the confident keypoints.
 
         Returns:
-            `Refinement`, in the dtype of `betas`.
+            `Refinement`, in the dtype and on the device of `betas` (the fit itself runs in
+            float64 on the CPU).
         """
+        start = time.perf_counter()
+        device, dtype = betas.device, betas.dtype
+
+        def cpu(x: torch.Tensor) -> torch.Tensor:
+            return x.detach().to("cpu", torch.float64)
+
         with torch.no_grad():
-            return self._refine(betas, body_pose, global_orient, translation, focal,
-                                principal_point, view_mask, keypoints_2d, confidence, box_size)
+            out = self._refine(cpu(betas), cpu(body_pose), cpu(global_orient),
+                               cpu(translation), cpu(focal), cpu(principal_point),
+                               view_mask.detach().to("cpu", torch.bool), cpu(keypoints_2d),
+                               cpu(confidence), None if box_size is None else cpu(box_size))
+        changes: dict[str, Any] = {"time_ms": 1000.0 * (time.perf_counter() - start)}
+        for f in dataclasses.fields(out):
+            value = getattr(out, f.name)
+            if isinstance(value, torch.Tensor):
+                changes[f.name] = value.to(device, dtype if value.is_floating_point() else None)
+        return dataclasses.replace(out, **changes)
 
     def _refine(self, betas: torch.Tensor, body_pose: torch.Tensor,
                 global_orient: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
                 principal_point: torch.Tensor, view_mask: torch.Tensor,
                 keypoints_2d: torch.Tensor, confidence: torch.Tensor,
                 box_size: torch.Tensor | None) -> Refinement:
-        start = time.perf_counter()
         cfg = self.config
-        dtype = betas.dtype
         b, v = view_mask.shape
         k = self.num_points
         if keypoints_2d.shape != (b, v, k, 2) or confidence.shape != (b, v, k):
@@ -259,20 +285,23 @@ class KeypointRefiner:
         def data(e2: torch.Tensor, sigma: float) -> torch.Tensor:
             return (weight * geman_mcclure(e2, sigma)).sum(dim=(1, 2))  # (B,)
 
+        prior_diag = self._prior_diagonal(problem)
+
         def linear_system(state: State, sigma: float | None
                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
             """e2 (B, V, K), prior (B,), and for IRLS at `sigma` H (B, P, P), g (B, P)."""
-            pose = state.body_pose(problem)
-            res, j_body, j_cam = linearise(self.points, problem, state, pose)
-            e2 = res.square().sum(dim=-1)
-            prior = self._prior(state, problem, betas0, pose)
-            if sigma is None:
+            rots = rotations(problem, state)
+            prior = self._prior(state, problem, betas0, rots)
+            if sigma is None:  # the last step: its objective only
+                e2 = residuals(self.points, problem, state, rots).square().sum(dim=-1)
                 return e2, prior, e2, e2
+            res, j_body, j_cam = linearise(self.points, problem, state, rots)
+            e2 = res.square().sum(dim=-1)
             s2 = sigma * sigma
             w = weight * (s2 / (s2 + e2)).square()  # IRLS: d rho / d e2 = s^4 / (s^2 + e2)^2
             hess, grad = self._normal_equations(j_body, j_cam, res, w)
-            p_hess, p_grad = self._prior_normal_equations(state, problem, betas0, pose)
-            return e2, prior, hess + p_hess, grad + p_grad
+            self._add_prior(hess, grad, prior_diag, state, problem, betas0, rots)
+            return e2, prior, hess, grad
 
         iterations = cfg.iterations
         sigmas = [cfg.robust_scale_start * (cfg.robust_scale / cfg.robust_scale_start)
@@ -330,44 +359,43 @@ class KeypointRefiner:
             for i in range(b)
         )
         return Refinement(
-            betas=out_betas.to(dtype),
-            body_pose=out_pose.to(dtype),
-            global_orient=out_rot.to(dtype),
-            translation=out_t.to(dtype),
+            betas=out_betas,
+            body_pose=out_pose,
+            global_orient=out_rot,
+            translation=out_t,
             body_applied=improved,
             view_applied=view_applied,
             num_keypoints=num_kp.to(torch.int64),
-            error_before_px=before.to(dtype),
-            error_after_px=after.to(dtype),
-            loss_before=loss_before.to(dtype),
-            loss_after=loss_after.to(dtype),
+            error_before_px=before,
+            error_after_px=after,
+            loss_before=loss_before,
+            loss_after=loss_after,
             reasons=reasons,
             iterations=iterations,
-            time_ms=1000.0 * (time.perf_counter() - start),
+            time_ms=0.0,  # set by `refine`
         )
 
     @staticmethod
     def _normal_equations(j_body: torch.Tensor, j_cam: torch.Tensor, res: torch.Tensor,
                           w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``J^T W J`` (B, P, P) and ``J^T W r`` (B, P) of the data term (halved)."""
+        """``J^T W J`` (B, P, P) and ``J^T W r`` (B, P) of the data term (halved).
+
+        Each view's rows touch the body and that view's camera only: its (79 + 6)^2 block
+        is formed once and scattered into the body, cross and camera blocks.
+        """
         b, v = w.shape[:2]
-        wj_body = j_body * w[..., None, None]  # (B, V, K, 2, 79)
-        wj_cam = j_cam * w[..., None, None]
-        h_bb = torch.einsum("bvkip,bvkiq->bpq", wj_body, j_body)
-        h_bc = torch.einsum("bvkip,bvkiq->bvpq", wj_body, j_cam)  # (B, V, 79, 6)
-        h_cc = torch.einsum("bvkip,bvkiq->bvpq", wj_cam, j_cam)  # (B, V, 6, 6)
-        g_b = torch.einsum("bvkip,bvki->bp", wj_body, res)
-        g_c = torch.einsum("bvkip,bvki->bvp", wj_cam, res)
-        p = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * v
-        hess = torch.zeros(b, p, p, dtype=res.dtype)
-        hess[:, :NUM_BODY_PARAMS, :NUM_BODY_PARAMS] = h_bb
-        cross = h_bc.permute(0, 2, 1, 3).reshape(b, NUM_BODY_PARAMS, NUM_VIEW_PARAMS * v)
-        hess[:, :NUM_BODY_PARAMS, NUM_BODY_PARAMS:] = cross
-        hess[:, NUM_BODY_PARAMS:, :NUM_BODY_PARAMS] = cross.transpose(1, 2)
-        for i in range(v):
-            lo = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * i
-            hess[:, lo:lo + NUM_VIEW_PARAMS, lo:lo + NUM_VIEW_PARAMS] = h_cc[:, i]
-        return hess, torch.cat([g_b, g_c.flatten(1)], dim=1)
+        nb, nc = NUM_BODY_PARAMS, NUM_VIEW_PARAMS
+        jac = torch.cat([j_body, j_cam], dim=-1).flatten(2, 3)  # (B, V, 2K, 85)
+        wjac = jac * w.repeat_interleave(2, dim=-1)[..., None]
+        h = wjac.transpose(-1, -2) @ jac  # (B, V, 85, 85)
+        g = (wjac.transpose(-1, -2) @ res.flatten(2)[..., None])[..., 0]  # (B, V, 85)
+        eye = torch.eye(v, dtype=h.dtype)
+        cross = h[:, :, :nb, nb:].permute(0, 2, 1, 3).reshape(b, nb, nc * v)
+        cams = torch.einsum("bvpq,vw->bvpwq", h[:, :, nb:, nb:], eye).reshape(b, nc * v,
+                                                                               nc * v)
+        hess = torch.cat([torch.cat([h[:, :, :nb, :nb].sum(dim=1), cross], dim=2),
+                          torch.cat([cross.transpose(1, 2), cams], dim=2)], dim=1)
+        return hess, torch.cat([g[..., :nb].sum(dim=1), g[..., nb:].flatten(1)], dim=1)
 
 
 def _select(mask: torch.Tensor, a: State, b: State) -> State:

@@ -20,7 +20,6 @@ import math
 import torch
 
 from model.body.joints import SMPL_JOINT_NAMES
-from model.refine.so3 import right_jacobian
 
 _SLACK_DEG = 10.0  # room beyond the anatomical ranges: the network and the fit are not exact
 
@@ -96,15 +95,15 @@ def joint_limit_residuals(body_pose: torch.Tensor, lo: torch.Tensor, hi: torch.T
     return (a - lo).clamp_max(0.0) + (a - hi).clamp_min(0.0)
 
 
-def joint_limit_jacobian(body_pose: torch.Tensor, d_pose: torch.Tensor, lo: torch.Tensor,
-                         hi: torch.Tensor) -> torch.Tensor:
+def joint_limit_jacobian(body_pose: torch.Tensor, pose_jacobian: torch.Tensor,
+                         lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
     """d `joint_limit_residuals` / d d_pose per joint, (B, 23, 3, 3).
 
     For ``body_pose = theta0 exp(d_pose)``, with ``d vee(R exp(e)) / de = (tr(R) I - R^T) / 2``
-    and the right Jacobian of SO(3).
+    and `pose_jacobian` the right Jacobian of SO(3) at d_pose, ``J_r(d_pose)``.
     """
     a = rotation_vee(body_pose)
     outside = ((a < lo) | (a > hi)).to(a.dtype)[..., None]  # (B, 23, 3, 1)
     trace = body_pose.diagonal(dim1=-2, dim2=-1).sum(dim=-1)[..., None, None]
     d_vee = 0.5 * (trace * torch.eye(3, dtype=a.dtype) - body_pose.transpose(-1, -2))
-    return outside * (d_vee @ right_jacobian(d_pose))
+    return outside * (d_vee @ pose_jacobian)

@@ -23,10 +23,12 @@ from dataclasses import dataclass
 import torch
 
 from model.refine.body import KeypointBody
-from model.refine.so3 import left_jacobian, right_jacobian, rotvec_to_matrix, skew
+from model.refine.so3 import exp_and_right_jacobian, rotvec_to_matrix, skew
 
 NUM_BODY_PARAMS = 23 * 3 + 10  # d_pose then betas, per request
 NUM_VIEW_PARAMS = 6  # d_rot then d_t, per view
+_PROJ_XY = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
+_E_Z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
 
 
 @dataclass(frozen=True)
@@ -76,32 +78,51 @@ class State:
         )
 
 
+@dataclass(frozen=True)
+class Rotations:
+    """The rotations of a state and the SO(3) Jacobians of their residuals."""
+
+    body_pose: torch.Tensor  # (B, 23, 3, 3) theta0 exp(d_pose)
+    global_orient: torch.Tensor  # (B, V, 3, 3) exp(d_rot) R0
+    pose_jacobian: torch.Tensor  # (B, 23, 3, 3) J_r(d_pose)
+    orient_jacobian: torch.Tensor  # (B, V, 3, 3) J_l(d_rot) = J_r(d_rot)^T
+
+
+def rotations(problem: Problem, state: State) -> Rotations:
+    """`Rotations` of `state` (each exp map computed once per state)."""
+    exp_pose, jr_pose = exp_and_right_jacobian(state.d_pose)
+    exp_rot, jr_rot = exp_and_right_jacobian(state.d_rot)
+    return Rotations(problem.pose0 @ exp_pose, exp_rot @ problem.rot0, jr_pose,
+                     jr_rot.transpose(-1, -2))
+
+
 def residuals(points: KeypointBody, problem: Problem, state: State,
-              pose: torch.Tensor | None = None) -> torch.Tensor:
+              rots: Rotations | None = None) -> torch.Tensor:
     """Normalised reprojection residuals ``(x_proj - x_target) / s``, (B, V, K, 2).
 
-    `pose` is ``state.body_pose(problem)`` when the caller has it already.
+    `rots` is ``rotations(problem, state)`` when the caller has it already.
     """
-    return _residuals(points, problem, state, pose, jacobian=False)[0]
+    return _residuals(points, problem, state, rots, jacobian=False)[0]
 
 
 def linearise(points: KeypointBody, problem: Problem, state: State,
-              pose: torch.Tensor | None = None
+              rots: Rotations | None = None
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """The residuals and their Jacobians (`pose` as in `residuals`).
+    """The residuals and their Jacobians (`rots` as in `residuals`).
 
     Returns:
         residuals (B, V, K, 2), d/d(d_pose, betas) (B, V, K, 2, 79) and d/d(d_rot, d_t) of
         the view's own camera (B, V, K, 2, 6).
     """
-    return _residuals(points, problem, state, pose, jacobian=True)
+    return _residuals(points, problem, state, rots, jacobian=True)
 
 
 def _residuals(points: KeypointBody, problem: Problem, state: State,
-               pose: torch.Tensor | None, jacobian: bool
+               rots: Rotations | None, jacobian: bool
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     b = state.betas.shape[0]
-    pose = state.body_pose(problem) if pose is None else pose
+    rots = rotations(problem, state) if rots is None else rots
+    pose = rots.body_pose
     eye = torch.eye(3, dtype=pose.dtype).expand(b, 1, 3, 3)
     rotmats = torch.cat([eye, pose], dim=1)  # (B, 24, 3, 3)
     rest = points.rest_joints(state.betas)
@@ -109,7 +130,7 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
     y = points.contributions(state.betas, rotmats, rest, world_rot, world_loc)  # (B, K, 24, 3)
     x = y.sum(dim=2)  # (B, K, 3)
     root = rest[:, 0]  # (B, 3)
-    rot = state.global_orient(problem)  # (B, V, 3, 3)
+    rot = rots.global_orient  # (B, V, 3, 3)
     transl = state.translation(problem)  # (B, V, 3)
     rq = torch.einsum("bvrc,bkc->bvkr", rot, x - root[:, None])  # (B, V, K, 3)
     cam = rq + (root[:, None] + transl)[:, :, None]  # (B, V, K, 3)
@@ -121,17 +142,14 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
         return res, res, res  # the Jacobians are not asked for: placeholders
 
     # d res / d X_cam = f / (s z) [[1, 0, -X/z], [0, 1, -Y/z]]   (B, V, K, 2, 3)
-    zero = torch.zeros_like(z)
-    one = torch.ones_like(z)
-    proj = torch.stack([torch.cat([one, zero, -cam[..., :1] / z], dim=-1),
-                        torch.cat([zero, one, -cam[..., 1:2] / z], dim=-1)], dim=-2)
-    proj = proj * (f / (s * z))[..., None]
+    scale = (f / (s * z))[..., None]  # (B, V, K, 1, 1)
+    proj = (_PROJ_XY.to(z.dtype) - (cam[..., :2] / z)[..., None] * _E_Z.to(z.dtype)) * scale
     proj_rot = proj @ rot[:, :, None]  # (B, V, K, 2, 3): d res / d x (model frame)
 
     # body pose: dx_k/dd_j = -[u_kj]_x G_j J_r(d_j), joints 1..23
     below = torch.einsum("ji,bkic->bkjc", points.descendants, y)  # sum over i below j
     u = below - points.points_weights_below[None, :, :, None] * world_loc[:, None]
-    dx_pose = -skew(u[:, :, 1:]) @ (world_rot[:, 1:] @ right_jacobian(state.d_pose))[:, None]
+    dx_pose = -skew(u[:, :, 1:]) @ (world_rot[:, 1:] @ rots.pose_jacobian)[:, None]
     j_pose = torch.einsum("bvkic,bkjcd->bvkijd", proj_rot, dx_pose).flatten(-2)  # (.., 69)
 
     # betas: rest joints, joint locations and P_kj are linear in beta for fixed rotations
@@ -146,7 +164,7 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
     j_betas = proj_rot @ (dx_betas - droot)[:, None] + proj @ droot  # (B, V, K, 2, S)
 
     # view rotation and translation
-    dx_rot = -skew(rq) @ left_jacobian(state.d_rot)[:, :, None]  # (B, V, K, 3, 3)
+    dx_rot = -skew(rq) @ rots.orient_jacobian[:, :, None]  # (B, V, K, 3, 3)
     zz = transl[..., 2:]  # (B, V, 1)
     shift = (problem.size / problem.focal)[..., None] * zz  # d t_xy / d d_xy
     d_transl = torch.zeros(*transl.shape[:2], 3, 3, dtype=transl.dtype)  # (B, V, 3, 3)

@@ -1,5 +1,6 @@
 """The closed-form Jacobian of the reprojection residuals against autograd; SO(3) helpers."""
 
+import pytest
 import torch
 
 from model.body.smpl import SMPL
@@ -12,7 +13,7 @@ from model.refine.priors import (
 )
 from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, Problem, State, linearise
 from model.refine.residuals import residuals as reprojection
-from model.refine.so3 import left_jacobian, right_jacobian, rotvec_to_matrix, skew
+from model.refine.so3 import exp_and_right_jacobian, right_jacobian, rotvec_to_matrix, skew
 
 F64 = torch.float64
 
@@ -34,6 +35,8 @@ def _problem(b: int, v: int, k: int, fit: torch.Tensor, seed: int) -> tuple[Prob
     return problem, state
 
 
+# torch's forward-mode vmap scripts a helper and warns that torch.jit.script is deprecated
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
 def test_jacobian_matches_autograd(body: SMPL) -> None:
     points = KeypointBody(body, body.h36m_regressor)
     b, v = 2, 3
@@ -45,7 +48,8 @@ def test_jacobian_matches_autograd(body: SMPL) -> None:
         return reprojection(points, problem, state.step(delta.expand(b, -1)))
 
     p = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * v
-    jac = torch.autograd.functional.jacobian(f, torch.zeros(p, dtype=F64))  # (B, V, K, 2, P)
+    jac = torch.autograd.functional.jacobian(f, torch.zeros(p, dtype=F64), vectorize=True,
+                                             strategy="forward-mode")  # (B, V, K, 2, P)
     torch.testing.assert_close(j_body, jac[..., :NUM_BODY_PARAMS], rtol=1e-7, atol=1e-10)
     for view in range(v):
         lo = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * view
@@ -64,8 +68,12 @@ def test_so3_jacobians() -> None:
     r = rotvec_to_matrix(w)
     torch.testing.assert_close(rotvec_to_matrix(w + e), r @ rotvec_to_matrix(
         (right_jacobian(w) @ e[..., None])[..., 0]), rtol=0.0, atol=1e-11)
+    j_l = right_jacobian(w).transpose(-1, -2)  # J_l = J_r^T
     torch.testing.assert_close(rotvec_to_matrix(w + e), rotvec_to_matrix(
-        (left_jacobian(w) @ e[..., None])[..., 0]) @ r, rtol=0.0, atol=1e-11)
+        (j_l @ e[..., None])[..., 0]) @ r, rtol=0.0, atol=1e-11)
+    both = exp_and_right_jacobian(w)
+    torch.testing.assert_close(both[0], r, rtol=0.0, atol=0.0)
+    torch.testing.assert_close(both[1], right_jacobian(w), rtol=0.0, atol=0.0)
     torch.testing.assert_close(r @ r.transpose(-1, -2), torch.eye(3, dtype=F64).expand(5, 3, 3))
     x = torch.randn(5, 3, generator=g, dtype=F64)
     torch.testing.assert_close((skew(w) @ x[..., None])[..., 0], torch.linalg.cross(w, x))
@@ -86,7 +94,7 @@ def test_joint_limits() -> None:
     d = 0.3 * torch.randn(2, 23, 3, generator=torch.Generator().manual_seed(2), dtype=F64)
     pose0 = rotvec_to_matrix(flexed)
     pose = pose0 @ rotvec_to_matrix(d)
-    jac = joint_limit_jacobian(pose, d, lo, hi)
+    jac = joint_limit_jacobian(pose, right_jacobian(d), lo, hi)
     auto = torch.autograd.functional.jacobian(
         lambda x: joint_limit_residuals(pose0 @ rotvec_to_matrix(x), lo, hi), d)
     per_joint = torch.stack([auto[b, j, :, b, j] for b in range(2) for j in range(23)])
