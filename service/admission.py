@@ -4,8 +4,8 @@
 Content-Length, then what actually arrived), are at their limits, a new request waits at the
 door in FIFO order, its body unread (a socket is all it costs), up to ``max_waiting``
 requests; beyond that, or when the forecast below says it could not make its deadline, it is
-refused at once (429 with ``Retry-After``). The route refuses the views beyond
-``max_inflight_views`` once it knows how many a request carries, before decoding any. Every
+refused at once (429 with ``Retry-After``). Once the route knows how many views a request
+carries, they wait (before any is decoded) while they would pass ``max_inflight_views``. Every
 admitted request holds a `Ticket` until its answer has been sent: its stage (receiving,
 decoding, queued, responding), its bytes and views, and its deadline, which starts at the
 first byte. Each stage checks the deadline before spending work on it (`Ticket.check`); the
@@ -89,9 +89,9 @@ class Ticket:
     def add_bytes(self, n: int) -> None:
         self.admission.add_bytes(self, n)
 
-    def add_views(self, n: int) -> None:
-        """Count the request's views; 429 when they would pass the in-flight view limit."""
-        self.admission.add_views(self, n)
+    async def add_views(self, n: int) -> None:
+        """Count the request's views (see `Admission.add_views`)."""
+        await self.admission.add_views(self, n)
 
 
 @dataclass
@@ -114,6 +114,7 @@ class Admission:
         self._cost: dict[str, float] = {}  # moving average, seconds per view: decode, compute
         self._views_per_request: float | None = None  # moving average of admitted requests
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
+        self._view_room = asyncio.Event()  # set whenever views in flight are released
 
     def observe(self, stage: Literal["decode", "compute"], seconds: float, views: int) -> None:
         """Record what `views` views cost at `stage` (a served request's decode, a batch)."""
@@ -217,6 +218,7 @@ class Admission:
             self.bytes -= ticket.bytes
             self.metrics.inflight.labels(stage=ticket.stage).dec()
             self._update()
+            self._view_room.set()
             self._wake()
 
     def add_bytes(self, ticket: Ticket, n: int) -> None:
@@ -224,15 +226,20 @@ class Admission:
         ticket.bytes += n
         self._update()
 
-    def add_views(self, ticket: Ticket, n: int) -> None:
-        if self.views > 0 and self.views + n > self.max_views:
-            raise self._busy(f"{self.views} views in flight, the limit is {self.max_views}",
-                             "inflight_views")
-        spv = self.seconds_per_view()
-        if spv is not None and self.views > 0 and (self.views + n) * spv > ticket.remaining():
-            raise self._busy(f"{self.views} views ahead would take about "
-                             f"{self.views * spv:.1f} s, past this request's deadline",
-                             "deadline_forecast")
+    async def add_views(self, ticket: Ticket, n: int) -> None:
+        """Count `n` views of an admitted request, waiting while they would pass the views in
+        flight (its deadline bounds the wait); 429 when the forecast says they cannot make
+        it."""
+        while True:
+            spv = self.seconds_per_view()
+            if spv is not None and self.views > 0 and (self.views + n) * spv > ticket.remaining():
+                raise self._busy(f"{self.views} views ahead would take about "
+                                 f"{self.views * spv:.1f} s, past this request's deadline",
+                                 "deadline_forecast")
+            if self.views == 0 or self.views + n <= self.max_views:
+                break
+            self._view_room.clear()
+            await self._view_room.wait()
         self.views += n
         ticket.views += n
         old = self._views_per_request

@@ -80,6 +80,39 @@ class ViewPublic(BaseModel):
                           "and UHMR_DETECTOR=blazepose, or ?keypoints=true)")
 
 
+class ViewRefinementPublic(BaseModel):
+    applied: bool = Field(description="this view's camera was refined")
+    reason: str = Field(description="refined, too_few_keypoints, not_improved or no_keypoints")
+    keypoints: int = Field(description="confident keypoints the fit used")
+    error_before_px: float | None = Field(
+        None, description="median reprojection error of those keypoints, network's estimate")
+    error_after_px: float | None = Field(None, description="the same after refinement")
+
+
+class RefinementPublic(BaseModel):
+    """What the keypoint refinement did (present when ?refine=keypoints)."""
+
+    applied: bool = Field(description="the body or a camera changed")
+    reason: str = Field(description="refined, not_improved, too_few_keypoints or "
+                                    "no_keypoint_model")
+    iterations: int
+    time_ms: float = Field(description="the refinement of this request's batch")
+    views: list[ViewRefinementPublic]
+
+
+class NetworkViewPublic(BaseModel):
+    global_orient_aa: Vec3 = Field(description="the network's root orientation, axis-angle")
+    full_image_translation: Vec3 = Field(description="the network's full-image cam_t, metres")
+
+
+class NetworkEstimatePublic(BaseModel):
+    """The network's own estimate, before refinement (for comparison)."""
+
+    betas: list[float]
+    body_pose_aa: list[Vec3]
+    views: list[NetworkViewPublic]
+
+
 class TimingPublic(BaseModel):
     queue_ms: float = Field(description="waiting for a batch")
     inference_ms: float = Field(description="the batch's forward pass and read-out")
@@ -137,9 +170,13 @@ class ReconstructResponse(BaseModel):
     joints_3d_body: list[Vec3] = Field(description="17 H36M joints in the body frame, metres")
     root_joint: Vec3 = Field(description="SMPL joint 0 (pelvis) in the body frame, metres")
     views: list[ViewPublic] = Field(description="per view, in upload order")
+    refinement: RefinementPublic | None = Field(
+        None, description="what the keypoint refinement did; the fields above are its result")
+    network_estimate: NetworkEstimatePublic | None = Field(
+        None, description="the network's own estimate when refinement was asked for")
     mesh_glb_base64: str | None = Field(
-        None, description="the body mesh and one camera per view as base64 GLB; "
-                          "absent with mesh=none")
+        None, description="the body mesh and one camera per view as base64 GLB (the final "
+                          "estimate); absent with mesh=none")
     timing: TimingPublic
     batch: BatchPublic
     model: dict[str, object] = Field(description="weights source; random_weights is a warning")

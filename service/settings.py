@@ -33,6 +33,9 @@ class Settings(BaseSettings):
     detector: Literal["blazepose", "hog", "none"] = Field(
         default="blazepose", description="person detector for views without a box: blazepose "
                                          "(box and 33 keypoints), hog (box) or none")
+    refine: Literal["keypoints", "none"] = Field(
+        default="keypoints", description="default of ?refine: fit the body and cameras to the "
+                                         "views' keypoints (needs UHMR_DETECTOR=blazepose)")
     warmup: bool = Field(default=True, description="warm-up batch before /ready turns 200")
 
     # Limits
@@ -61,8 +64,8 @@ class Settings(BaseSettings):
         default=512, ge=0, description="requests waiting at the door (bodies unread) while the "
                                        "in-flight limits are reached; beyond it 429 at once")
     max_inflight_views: int = Field(
-        default=256, ge=1, description="views of the admitted requests; beyond it 429 before "
-                                       "decoding")
+        default=256, ge=1, description="views of the admitted requests; beyond it a request "
+                                       "waits, before decoding")
     max_inflight_bytes: int = Field(
         default=256 * MIB, ge=1, description="request bytes admitted at once (Content-Length, "
                                              "then as received); beyond it 429")

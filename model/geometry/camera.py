@@ -126,6 +126,23 @@ def cam_crop_to_full(
     return torch.stack([full_tx, full_ty, tz], dim=-1)
 
 
+def cam_full_to_crop(
+    full_t: torch.Tensor,
+    box_center: torch.Tensor,
+    box_size: torch.Tensor,
+    image_size: torch.Tensor,
+    focal_length: torch.Tensor,
+) -> torch.Tensor:
+    """Inverse of `cam_crop_to_full`: a full-image translation (..., 3) -> the crop's
+    weak-perspective ``(s, tx, ty)`` (..., 3); same arguments."""
+    full_tx, full_ty, tz = full_t.unbind(-1)
+    bs = 2.0 * focal_length / tz  # box_size * s
+    s = bs / box_size
+    tx = full_tx - 2.0 * (box_center[..., 0] - image_size[..., 0] / 2.0) / bs
+    ty = full_ty - 2.0 * (box_center[..., 1] - image_size[..., 1] / 2.0) / bs
+    return torch.stack([s, tx, ty], dim=-1)
+
+
 def intrinsics_matrix(focal_length: torch.Tensor, camera_center: torch.Tensor) -> torch.Tensor:
     """K (..., 3, 3) from focal (...) or (..., 2) and principal point (..., 2), pixels."""
     if focal_length.shape[-1:] != (2,) or focal_length.dim() < camera_center.dim():

@@ -53,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "keypoints), hog (box) or none (the whole image)")
     parser.add_argument("--keypoints", action="store_true",
                         help="also run the keypoint model inside given boxes")
+    parser.add_argument("--refine", choices=("keypoints", "none"), default="keypoints",
+                        help="fit the body and cameras to the views' keypoints (needs "
+                             "--detector blazepose; default) or keep the network's estimate")
 
 
 def parse_boxes(text: str | None, count: int) -> list[list[float] | None] | None:
@@ -130,8 +133,9 @@ def run(args: argparse.Namespace) -> int:
         detector=args.detector,
     )
     try:  # the service's decode-and-crop path, so both give the same result for a file
+        refine = args.refine == "keypoints" and predictor.keypoints is not None
         prepared = predictor.prepare_files(files, boxes, max_pixels=MAX_PIXELS,
-                                           with_keypoints=args.keypoints)
+                                           with_keypoints=args.keypoints, refine=refine)
         rec = predictor.run([prepared])[0]
     except InferenceError as e:
         where = "" if e.view is None else f"{args.images[e.view]}: "

@@ -1,9 +1,12 @@
 """What a reconstruction returns: dataclasses of numpy arrays, and their JSON-ready form."""
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from model.inference.refinement import NetworkEstimate, RefinementReport
 
 BoxSource = Literal["given", "detected", "full_image"]
 Box = tuple[float, float, float, float]
@@ -60,6 +63,8 @@ class Reconstruction:
     joints_3d: np.ndarray  # (17, 3) H36M joints in the body frame, metres
     root_joint: np.ndarray  # (3,) SMPL joint 0 (pelvis) in the body frame, metres
     views: list[ViewReconstruction]
+    refinement: "RefinementReport | None" = None  # set when refinement was asked for
+    network_estimate: "NetworkEstimate | None" = None  # the network's own, beside the refined
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready parameters (no mesh); the layout of the service's response."""
@@ -106,7 +111,7 @@ def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
                 "detector_score": v.detected_keypoints.detector_score,
             },
         })
-    return {
+    out: dict[str, Any] = {
         "betas": _rows(rec.betas),
         "body_pose_aa": _rows(rec.body_pose_aa),
         "body_pose_rotmat": _rows(rec.body_pose),
@@ -114,3 +119,21 @@ def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
         "root_joint": _rows(rec.root_joint),
         "views": views,
     }
+    if rec.refinement is not None:
+        r = rec.refinement
+        out["refinement"] = {
+            "applied": r.applied, "reason": r.reason, "iterations": r.iterations,
+            "time_ms": r.time_ms,
+            "views": [{"applied": v.applied, "reason": v.reason, "keypoints": v.num_keypoints,
+                       "error_before_px": v.error_before_px, "error_after_px": v.error_after_px}
+                      for v in r.views],
+        }
+    if rec.network_estimate is not None:
+        n = rec.network_estimate
+        out["network_estimate"] = {
+            "betas": _rows(n.betas), "body_pose_aa": _rows(n.body_pose_aa),
+            "views": [{"global_orient_aa": _rows(g), "full_image_translation": _rows(t)}
+                      for g, t in zip(n.global_orient_aa, n.full_image_translation,
+                                      strict=True)],
+        }
+    return out

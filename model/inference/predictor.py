@@ -26,15 +26,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from model.body.smpl import SMPL
 from model.data.crop import IMAGENET_MEAN, IMAGENET_STD, CropTransform, crop_image, square_box
 from model.geometry.camera import (
     CROP_SIZE_PX,
     FOCAL_LENGTH_PX,
     cam_crop_to_full,
+    cam_full_to_crop,
     crop_intrinsics_in_full_image,
     full_image_focal,
     intrinsics_matrix,
     project_to_crop,
+    weak_cam_to_translation,
 )
 from model.geometry.rotation import matrix_to_axis_angle
 from model.inference.detection import KEYPOINT_MAX_SIDE, DetectorName, build_detectors
@@ -48,6 +51,12 @@ from model.inference.outputs import (
     Reconstruction,
     ViewKeypoints,
     ViewReconstruction,
+)
+from model.inference.refinement import (
+    KeypointStage,
+    NetworkEstimate,
+    RefinementReport,
+    not_refined,
 )
 
 if TYPE_CHECKING:
@@ -91,6 +100,7 @@ class PreparedRequest:
     """The views of one person, ready for `Predictor.run`."""
 
     views: tuple[PreparedView, ...]
+    refine: bool = False  # fit the estimate to the views' keypoints after the forward pass
 
     @property
     def num_views(self) -> int:
@@ -189,6 +199,9 @@ class Predictor:
         self.input_size = int(loaded.input_size)
         self.detector = detector
         self.keypoints = keypoints
+        # refinement needs keypoints, and the body's own buffers (an SMPL module)
+        self.refiner = (KeypointStage(self.body) if keypoints is not None
+                        and isinstance(self.body, SMPL) else None)
         faces = loaded.body.faces
         if not isinstance(faces, torch.Tensor):
             raise InferenceError("the body model has no faces tensor")
@@ -239,6 +252,7 @@ class Predictor:
         max_pixels: int = 25_000_000,
         before_view: Callable[[str], None] | None = None,
         with_keypoints: bool = False,
+        refine: bool = False,
     ) -> PreparedRequest:
         """Decode image files and `prepare` them: the one path of the service and the CLI.
 
@@ -253,6 +267,7 @@ class Predictor:
             before_view: called with ``"decoding"`` / ``"detection"`` before each view's step
                 (`prepare` too); it may raise to stop (the service: the deadline passed).
             with_keypoints: also run the keypoint model inside given boxes (see `prepare`).
+            refine: refine the estimate to the keypoints (see `prepare`).
 
         Raises:
             InferenceError: the first bad view, with its code and index.
@@ -275,7 +290,7 @@ class Predictor:
             images.append(decoded.pixels)
             sizes.append(decoded.size)
         return self.prepare(images, boxes, full_sizes=sizes, before_view=before_view,
-                            with_keypoints=with_keypoints)
+                            with_keypoints=with_keypoints, refine=refine)
 
     def prepare(
         self,
@@ -284,6 +299,7 @@ class Predictor:
         full_sizes: Sequence[tuple[int, int]] | None = None,
         before_view: Callable[[str], None] | None = None,
         with_keypoints: bool = False,
+        refine: bool = False,
     ) -> PreparedRequest:
         """Choose each view's box (given, detected or the full image) and crop it.
 
@@ -298,6 +314,9 @@ class Predictor:
             with_keypoints: run the keypoint model inside the given boxes too (about 50 ms a
                 view on a CPU core); views without a box get keypoints whenever the keypoint
                 model is their detector.
+            refine: after the forward pass, fit the shared body and each view's camera to the
+                views' keypoints (`model.refine`); implies `with_keypoints`. Without a
+                keypoint model the request is served unrefined and says why.
 
         Returns:
             The prepared request.
@@ -332,7 +351,7 @@ class Predictor:
             if before_view is not None:
                 before_view("detection")
             given = None if boxes is None else boxes[i]
-            box, source, seen = self._locate(image, given, (w, h), i, with_keypoints)
+            box, source, seen = self._locate(image, given, (w, h), i, with_keypoints or refine)
             transform = square_box(box, self.input_size, expand=BOX_EXPAND)
             crop_transform = transform
             if (sx, sy) != (1.0, 1.0):
@@ -345,7 +364,7 @@ class Predictor:
                 )
             crop = normalise_crop(crop_image(image, crop_transform))
             views.append(PreparedView(crop, transform, box, source, (w, h), seen))
-        return PreparedRequest(tuple(views))
+        return PreparedRequest(tuple(views), refine=refine)
 
     def _locate(self, image: np.ndarray, given: Sequence[float] | None,
                 size: tuple[int, int], i: int,
@@ -403,25 +422,29 @@ class Predictor:
                 sizes[i, j] = view.transform.size
                 image_size[i, j] = torch.tensor(view.image_size, dtype=torch.float64)
         out = self.network(images.to(self.device), view_mask.to(self.device))
-        eye = torch.eye(3, device=self.device).expand(b, 3, 3)
-        body = self.body(betas=out.betas, body_pose=out.body_pose, global_orient=eye)
 
         # Post-processing in float64 on the CPU: cheap, and exact enough to compare batches.
         rot = out.global_orient.double().cpu()  # (B, V, 3, 3)
         pose = out.body_pose.double().cpu()  # (B, 23, 3, 3)
         betas = out.betas.double().cpu()  # (B, 10)
+        cam = out.cam.double().cpu()  # (B, V, 3)
+        focal = full_image_focal(image_size)  # (B, V)
+        refined = self._refine(requests, betas, pose, rot, cam, centers, sizes, image_size,
+                               focal, view_mask)  # updates betas, pose, rot, cam in place
+        cam_t = weak_cam_to_translation(cam)  # (B, V, 3)
+        eye = torch.eye(3, device=self.device).expand(b, 3, 3)
+        dtype = out.betas.dtype
+        body = self.body(betas=betas.to(self.device, dtype),
+                         body_pose=pose.to(self.device, dtype), global_orient=eye)
         # axis-angle for the whole batch at once (per request it cost more than the forward)
         rot_aa = matrix_to_axis_angle(rot)  # (B, V, 3)
         pose_aa = matrix_to_axis_angle(pose)  # (B, 23, 3)
-        cam = out.cam.double().cpu()  # (B, V, 3)
-        cam_t = out.cam_t.double().cpu()  # (B, V, 3)
         joints = body.h36m_joints.double().cpu()  # (B, 17, 3) body frame
         root = body.joints[:, 0].double().cpu()  # (B, 3)
         # The view's posed joints without translation: R (X - J0) + J0.
         posed = (joints - root[:, None])[:, None] @ rot.transpose(-1, -2) + root[:, None, None]
         norm_2d = project_to_crop(posed, cam_t)  # (B, V, 17, 2), px/256 - 0.5
         keypoints = centers[:, :, None] + sizes[..., None, None] * norm_2d  # full-image px
-        focal = full_image_focal(image_size)  # (B, V)
         full_t = cam_crop_to_full(cam, centers, sizes, image_size, focal)  # (B, V, 3)
         root_shift = root[:, None] - (rot @ root[:, None, :, None])[..., 0]  # J0 - R J0
         k_full = intrinsics_matrix(focal, image_size / 2.0)
@@ -465,7 +488,41 @@ class Predictor:
                 joints_3d=joints[i].numpy(),
                 root_joint=root[i].numpy(),
                 views=views,
+                refinement=None if (r := refined[i]) is None else r[0],
+                network_estimate=None if r is None else r[1],
             ))
+        return results
+
+    def _refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,
+                pose: torch.Tensor, rot: torch.Tensor, cam: torch.Tensor, centers: torch.Tensor,
+                sizes: torch.Tensor, image_size: torch.Tensor, focal: torch.Tensor,
+                view_mask: torch.Tensor) -> list[tuple[RefinementReport, NetworkEstimate] | None]:
+        """Refine the requests that asked for it, in place; their reports and the network's own
+        estimates (None for the others). Float64 CPU tensors as in `run`."""
+        wanted = [i for i, r in enumerate(requests) if r.refine]
+        results: list[tuple[RefinementReport, NetworkEstimate] | None] = [None] * len(requests)
+        if not wanted:
+            return results
+        full_t = cam_crop_to_full(cam, centers, sizes, image_size, focal)  # (B, V, 3)
+        networks = []
+        for i in wanted:
+            n = requests[i].num_views
+            networks.append(NetworkEstimate(
+                betas[i].numpy().copy(), matrix_to_axis_angle(pose[i]).numpy(),
+                matrix_to_axis_angle(rot[i, :n]).numpy(), full_t[i, :n].numpy().copy()))
+            results[i] = (not_refined("no_keypoint_model", n), networks[-1])
+        if self.refiner is None:
+            return results
+        idx = torch.tensor(wanted)
+        out, reports = self.refiner.refine(
+            [requests[i] for i in wanted], betas[idx], pose[idx], rot[idx], full_t[idx],
+            focal[idx], image_size[idx], sizes[idx], view_mask[idx])
+        for n, i in enumerate(wanted):
+            results[i] = (reports[n], networks[n])
+            if reports[n].applied:
+                betas[i], pose[i], rot[i] = out.betas[n], out.body_pose[n], out.global_orient[n]
+                cam[i] = cam_full_to_crop(out.translation[n], centers[i], sizes[i],
+                                          image_size[i], focal[i])
         return results
 
     def predict(

@@ -44,7 +44,8 @@ _ERRORS[200] = {
 
 
 def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None,
-             ticket: Ticket, with_keypoints: bool) -> "tuple[PreparedRequest, float]":
+             ticket: Ticket, with_keypoints: bool, refine: bool
+             ) -> "tuple[PreparedRequest, float]":
     """Decode, validate and crop on a worker thread (never on the event loop).
 
     `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
@@ -64,10 +65,18 @@ def _prepare(state: ServiceState, files: list[bytes], boxes_text: str | None,
     try:
         prepared = predictor.prepare_files(files, boxes, max_pixels=s.max_image_pixels,
                                            before_view=ticket.check,
-                                           with_keypoints=with_keypoints)
+                                           with_keypoints=with_keypoints, refine=refine)
     except InferenceError as e:
         raise view_error(e) from e
     return prepared, time.monotonic() - start
+
+
+def _refine(state: ServiceState, asked: str | None) -> bool:
+    """?refine, or by default UHMR_REFINE where the service has a keypoint model."""
+    if asked is not None:
+        return asked == "keypoints"
+    has_keypoints = state.predictor is not None and state.predictor.keypoints is not None
+    return state.settings.refine == "keypoints" and has_keypoints
 
 
 def _respond(state: ServiceState, rec: "Reconstruction", want_glb: bool,
@@ -97,6 +106,11 @@ async def reconstruct(
         examples=['[[250, 60, 390, 440], null]'])] = None,
     mesh: Annotated[Literal["glb", "none"], Query(
         description="glb: include the mesh as base64 GLB; none: parameters only")] = "glb",
+    refine: Annotated[Literal["keypoints", "none"] | None, Query(
+        description="keypoints: fit the shared body and each view's camera to the views' "
+                    "BlazePose keypoints after the network (the response then carries the "
+                    "network's own estimate and a refinement block); none: the network alone. "
+                    "Default: UHMR_REFINE")] = None,
     keypoints: Annotated[bool, Query(
         description="also run the keypoint model inside given boxes (views without a box get "
                     "keypoints whenever UHMR_DETECTOR=blazepose); about 50 ms a view")] = False,
@@ -124,7 +138,7 @@ async def reconstruct(
     if len(images) > s.max_views:
         raise ServiceError(422, "too_many_views",
                            f"got {len(images)} images; the limit is {s.max_views}", "images")
-    ticket.add_views(len(images))  # 429 beyond the views in flight, before any decoding
+    await ticket.add_views(len(images))  # waits for room in views, before any decoding
     files = []
     for i, upload in enumerate(images):
         if upload.size is not None and upload.size > s.max_file_bytes:
@@ -145,7 +159,8 @@ async def reconstruct(
         ticket.check("decoding")
         ticket.move("decoding")
         prepared, decode_s = await loop.run_in_executor(state.prepare_pool, _prepare, state,
-                                                        files, boxes, ticket, keypoints)
+                                                        files, boxes, ticket, keypoints,
+                                                        _refine(state, refine))
         ticket.admission.observe("decode", decode_s, len(files))
         ticket.check("queue")
         ticket.move("queued")

@@ -56,13 +56,14 @@ def test_views_without_a_box_get_blazepose_boxes_and_keypoints(blazepose_server:
 def test_given_boxes_skip_the_keypoint_model_unless_asked(blazepose_server: str) -> None:
     boxes = json.dumps([v["person_box"] for v in VIEWS[:2]])
     r = httpx.post(blazepose_server + "/reconstruct", files=_files(2), data={"boxes": boxes},
-                   params={"mesh": "none"}, timeout=60)
+                   params={"mesh": "none", "refine": "none"}, timeout=60)
     assert r.status_code == 200, r.text
     # no keypoint model ran (None fields are left out of the response)
     assert all("detected_keypoints" not in v and v["box_source"] == "given"
                for v in r.json()["views"])
     asked = httpx.post(blazepose_server + "/reconstruct", files=_files(2),
-                       data={"boxes": boxes}, params={"mesh": "none", "keypoints": "true"},
+                       data={"boxes": boxes},
+                       params={"mesh": "none", "keypoints": "true", "refine": "none"},
                        timeout=60)
     assert asked.status_code == 200, asked.text
     for view in asked.json()["views"]:
@@ -83,3 +84,36 @@ def test_a_blank_view_falls_back_to_the_whole_image(blazepose_server: str) -> No
     assert r.status_code == 200, r.text
     view = r.json()["views"][0]
     assert view["box_source"] == "full_image" and "detected_keypoints" not in view
+
+
+def test_refinement_is_on_by_default_and_reports_what_it_did(blazepose_server: str) -> None:
+    boxes = json.dumps([v["person_box"] for v in VIEWS[:3]])
+    r = httpx.post(blazepose_server + "/reconstruct", files=_files(3), data={"boxes": boxes},
+                   timeout=60)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    ref, net = body["refinement"], body["network_estimate"]
+    assert ref["iterations"] > 0 and ref["time_ms"] > 0 and len(ref["views"]) == 3
+    assert len(net["betas"]) == 10 and len(net["views"]) == 3
+    for view, report in zip(body["views"], ref["views"], strict=True):
+        assert view["detected_keypoints"] is not None and report["keypoints"] >= 6
+        if report["applied"]:
+            assert report["error_after_px"] <= report["error_before_px"]
+    if ref["applied"]:  # the response's estimate is the refined one, the network's beside it
+        assert not np.allclose(body["betas"], net["betas"]) or not np.allclose(
+            body["body_pose_aa"], net["body_pose_aa"])
+    plain = httpx.post(blazepose_server + "/reconstruct", files=_files(3),
+                       data={"boxes": boxes}, params={"refine": "none", "mesh": "none"},
+                       timeout=60).json()
+    assert "refinement" not in plain and "network_estimate" not in plain
+    assert all("detected_keypoints" not in v for v in plain["views"])  # no keypoints computed
+    np.testing.assert_allclose(plain["betas"], net["betas"], atol=1e-6)  # same network
+
+
+def test_without_a_keypoint_model_refinement_says_so(client: httpx.Client) -> None:
+    files = [("images", ("v.jpg", (FIXTURES / VIEWS[0]["file"]).read_bytes(), "image/jpeg"))]
+    r = client.post("/reconstruct", files=files, params={"mesh": "none", "refine": "keypoints"})
+    assert r.status_code == 200, r.text
+    assert r.json()["refinement"]["reason"] == "no_keypoint_model"
+    default = client.post("/reconstruct", files=files, params={"mesh": "none"}).json()
+    assert "refinement" not in default  # HOG server: refinement is off unless asked

@@ -5,6 +5,7 @@ from model.geometry.camera import (
     CROP_SIZE_PX,
     FOCAL_LENGTH_PX,
     cam_crop_to_full,
+    cam_full_to_crop,
     crop_intrinsics_in_full_image,
     full_image_focal,
     perspective_projection,
@@ -81,3 +82,14 @@ def test_cliff_full_camera_matches_crop_projection_for_distant_bodies() -> None:
     origin = torch.zeros(2, 1, 3, dtype=torch.float64)
     full0 = perspective_projection(origin, t_full, torch.stack([focal, focal], -1), image_size / 2)
     torch.testing.assert_close(full0, _crop_projection_in_full_pixels(origin, cam, center, size))
+
+
+def test_full_to_crop_inverts_crop_to_full() -> None:
+    cam = torch.tensor([[0.9, 0.05, -0.1], [0.8, -0.02, 0.03]], dtype=torch.float64)
+    center = torch.tensor([[300.0, 200.0], [500.0, 260.0]], dtype=torch.float64)
+    size = torch.tensor([180.0, 250.0], dtype=torch.float64)
+    image_size = torch.tensor([[640.0, 480.0], [1000.0, 700.0]], dtype=torch.float64)
+    focal = full_image_focal(image_size)
+    t_full = cam_crop_to_full(cam, center, size, image_size, focal)
+    torch.testing.assert_close(cam_full_to_crop(t_full, center, size, image_size, focal), cam,
+                               rtol=1e-9, atol=1e-9)

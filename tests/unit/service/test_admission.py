@@ -17,16 +17,36 @@ def _admission(**kw: float) -> Admission:
 
 
 def test_limits_and_release() -> None:
-    a = _admission()
-    with a.admit(600, time.monotonic()) as t1:
-        assert a._full(300) is None
-        with a.admit(300, time.monotonic()) as t2:
-            assert a._full(10) == "inflight_requests"
-            t1.add_views(6)
-            with pytest.raises(ServiceError, match="views in flight"):
-                t2.add_views(5)
-        assert a._full(500) == "inflight_bytes"  # 600 + 500 bytes > 1000
-    assert (a.requests, a.views, a.bytes) == (0, 0, 0)
+    async def main() -> None:
+        a = _admission()
+        with a.admit(600, time.monotonic()) as t1:
+            assert a._full(300) is None
+            with a.admit(300, time.monotonic()) as t2:
+                assert a._full(10) == "inflight_requests"
+                await t1.add_views(6)
+                with pytest.raises(TimeoutError):  # 6 + 5 > 10 views: t2 waits for room
+                    await asyncio.wait_for(t2.add_views(5), 0.1)
+            assert a._full(500) == "inflight_bytes"  # 600 + 500 bytes > 1000
+        assert (a.requests, a.views, a.bytes) == (0, 0, 0)
+
+    asyncio.run(main())
+
+
+def test_views_wait_for_room_and_go_when_it_frees() -> None:
+    async def main() -> None:
+        a = _admission(max_views=10)
+        first = a.admit(0, time.monotonic())
+        t1 = first.__enter__()
+        await t1.add_views(8)
+        with a.admit(0, time.monotonic()) as t2:
+            waiting = asyncio.create_task(t2.add_views(5))
+            await asyncio.sleep(0.05)
+            assert not waiting.done()
+            first.__exit__(None, None, None)  # the first request answered: 8 views freed
+            await asyncio.wait_for(waiting, 1.0)
+            assert a.views == 5
+
+    asyncio.run(main())
 
 
 def test_the_door_queues_in_order_and_refuses_beyond_the_waiting_room() -> None:
@@ -52,18 +72,21 @@ def test_the_door_queues_in_order_and_refuses_beyond_the_waiting_room() -> None:
 
 
 def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
-    a = _admission(max_views=100)
-    a.observe("compute", 0.5, 5)  # 0.1 s a view at the forward pass
-    a.observe("decode", 0.1, 5)  # 0.02 s a view per thread: not the bottleneck
-    assert a.seconds_per_view() == pytest.approx(0.1)
-    with a.admit(0, time.monotonic()) as t1:
-        t1.add_views(5)  # nothing ahead: always admitted
-        with a.admit(0, time.monotonic()) as t2:
-            with pytest.raises(ServiceError, match="deadline"):
-                t2.add_views(6)  # (5 + 6) x 0.1 s > 1 s
-            t2.add_views(4)  # (5 + 4) x 0.1 s fits
-    a.observe("decode", 20.0, 5)  # decoding becomes the bottleneck (2 threads share it)
-    assert a.seconds_per_view() == pytest.approx((0.8 * 0.02 + 0.2 * 4.0) / 2)
+    async def main() -> None:
+        a = _admission(max_views=100)
+        a.observe("compute", 0.5, 5)  # 0.1 s a view at the forward pass
+        a.observe("decode", 0.1, 5)  # 0.02 s a view per thread: not the bottleneck
+        assert a.seconds_per_view() == pytest.approx(0.1)
+        with a.admit(0, time.monotonic()) as t1:
+            await t1.add_views(5)  # nothing ahead: always admitted
+            with a.admit(0, time.monotonic()) as t2:
+                with pytest.raises(ServiceError, match="deadline"):
+                    await t2.add_views(6)  # (5 + 6) x 0.1 s > 1 s
+                await t2.add_views(4)  # (5 + 4) x 0.1 s fits
+        a.observe("decode", 20.0, 5)  # decoding becomes the bottleneck (2 threads share it)
+        assert a.seconds_per_view() == pytest.approx((0.8 * 0.02 + 0.2 * 4.0) / 2)
+
+    asyncio.run(main())
 
 
 def test_an_expired_ticket_stops_the_next_stage() -> None:

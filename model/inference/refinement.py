@@ -1,0 +1,142 @@
+"""Keypoint refinement inside the Predictor: BlazePose's points become the refiner's targets,
+and its result goes back into the network's terms.
+
+`KeypointStage` maps each view's 33 BlazePose points (`ViewKeypoints`) to the K points the
+joint map covers (`model.keypoints.joint_map`: a vertex regressor fitted on the default body;
+for another body, such as a user's SMPL file, the points that name a joint use that joint of
+the body's own ``J_regressor``), with confidence = visibility x presence x the point's weight,
+and runs `model.refine.KeypointRefiner` on the requests that asked for it. The refined
+full-image cameras are turned back into each view's weak-perspective crop camera
+(`cam_full_to_crop`), so the read-out of the Predictor serves both estimates alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from model.body.smpl import SMPL
+
+if TYPE_CHECKING:
+    from model.inference.predictor import PreparedRequest
+    from model.refine import Refinement
+
+
+@dataclass(frozen=True)
+class ViewRefinement:
+    """What refinement did with one view."""
+
+    applied: bool  # the view's camera was refined
+    reason: str  # refined, too_few_keypoints, not_improved, no_keypoints
+    num_keypoints: int  # confident keypoints used
+    error_before_px: float | None  # median reprojection error of those, network's estimate
+    error_after_px: float | None  # the same after refinement
+
+
+@dataclass(frozen=True)
+class RefinementReport:
+    """What refinement did with one request."""
+
+    applied: bool  # the body or a camera was changed
+    reason: str  # refined, not_improved, too_few_keypoints, no_keypoint_model, not_requested
+    iterations: int
+    time_ms: float  # the refinement of the request's batch
+    views: tuple[ViewRefinement, ...]
+
+
+@dataclass(frozen=True)
+class NetworkEstimate:
+    """The network's own estimate of a refined request, kept for comparison."""
+
+    betas: np.ndarray  # (10,)
+    body_pose_aa: np.ndarray  # (23, 3) axis-angle, radians
+    global_orient_aa: np.ndarray  # (V, 3) per view, axis-angle, radians
+    full_image_translation: np.ndarray  # (V, 3) per view, metres
+
+
+def not_refined(reason: str, num_views: int) -> RefinementReport:
+    """The report of a request that was not refined at all."""
+    views = tuple(ViewRefinement(False, reason, 0, None, None) for _ in range(num_views))
+    return RefinementReport(False, reason, 0, 0.0, views)
+
+
+class KeypointStage:
+    """The refiner with the targets of the body it fits.
+
+    Args:
+        body: the Predictor's body model.
+        iterations: Levenberg-Marquardt steps (`model.refine.RefineConfig.iterations`).
+    """
+
+    def __init__(self, body: SMPL, iterations: int | None = None) -> None:
+        from model.keypoints.joint_map import JointMapError, load_joint_map
+        from model.refine import KeypointRefiner, RefineConfig
+
+        num_vertices = int(body.v_template.shape[0])
+        try:
+            jm = load_joint_map(num_vertices=num_vertices)
+            indices, regressor, weights = list(jm.indices), jm.regressor, jm.weights
+        except JointMapError:  # another body: the points that name one of its joints
+            jm = load_joint_map()
+            named = (jm.smpl_joints >= 0).nonzero().flatten()
+            indices = [jm.indices[int(k)] for k in named]
+            j_regressor = body.J_regressor.detach().to("cpu", torch.float32)
+            regressor = j_regressor[jm.smpl_joints[named]]
+            weights = jm.weights[named]
+        self.indices = torch.tensor(indices, dtype=torch.long)
+        self.weights = weights.to(torch.float64)
+        config = RefineConfig() if iterations is None else RefineConfig(iterations=iterations)
+        self.refiner = KeypointRefiner(body, regressor, config)
+
+    def targets(self, requests: Sequence[PreparedRequest], v_max: int
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, V, K, 2) points in full-image pixels and (B, V, K) confidences (0: none)."""
+        k = len(self.indices)
+        points = torch.zeros(len(requests), v_max, k, 2, dtype=torch.float64)
+        confidence = torch.zeros(len(requests), v_max, k, dtype=torch.float64)
+        for i, req in enumerate(requests):
+            for j, view in enumerate(req.views):
+                seen = view.keypoints
+                if seen is None:
+                    continue
+                idx = self.indices.numpy()
+                points[i, j] = torch.from_numpy(seen.points[idx])
+                conf = torch.from_numpy(seen.visibility[idx] * seen.presence[idx])
+                confidence[i, j] = conf * self.weights
+        return points, confidence
+
+    def refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,
+               body_pose: torch.Tensor, global_orient: torch.Tensor, full_t: torch.Tensor,
+               focal: torch.Tensor, image_size: torch.Tensor, box_size: torch.Tensor,
+               view_mask: torch.Tensor) -> tuple[Refinement, list[RefinementReport]]:
+        """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
+        points, confidence = self.targets(requests, int(view_mask.shape[1]))
+        out = self.refiner.refine(
+            betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,
+            points.to(betas), confidence.to(betas), box_size)
+        reports = []
+        for i, req in enumerate(requests):
+            views = []
+            for j, view in enumerate(req.views):
+                before, after = float(out.error_before_px[i, j]), float(out.error_after_px[i, j])
+                reason = out.reasons[i][j] if view.keypoints is not None else "no_keypoints"
+                views.append(ViewRefinement(
+                    bool(out.view_applied[i, j]), reason, int(out.num_keypoints[i, j]),
+                    None if np.isnan(before) else before, None if np.isnan(after) else after))
+            applied = bool(out.body_applied[i]) or any(v.applied for v in views)
+            reason = "refined" if applied else _request_reason(views)
+            time_ms = float(out.time_ms)
+            reports.append(RefinementReport(applied, reason, out.iterations, time_ms,
+                                            tuple(views)))
+        return out, reports
+
+
+def _request_reason(views: Sequence[ViewRefinement]) -> str:
+    reasons = {v.reason for v in views}
+    if reasons <= {"too_few_keypoints", "no_keypoints"}:
+        return "too_few_keypoints"
+    return "not_improved"
