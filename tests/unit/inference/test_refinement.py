@@ -1,0 +1,96 @@
+"""Refinement through the Predictor on a tiny network and body: a request's refined result does
+not depend on its batch companions, it lowers the reprojection error of the keypoints it was
+given, and a request without keypoints or without refinement is the network's own."""
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from model.inference import Predictor
+from model.inference.detection import Pose
+from model.keypoints.joint_map import NUM_BLAZEPOSE
+from tests.integration.service.support import TINY_NETWORK, person_image, write_tiny_body
+
+
+class FakePose:
+    """Keypoints that depend only on the image: 33 points spread over its middle."""
+
+    def __init__(self, image: np.ndarray, box: object) -> None:
+        h, w = image.shape[:2]
+        rng = np.random.default_rng(int(image.sum()) % 2**32)
+        self.keypoints = np.stack([rng.uniform(0.3 * w, 0.7 * w, NUM_BLAZEPOSE),
+                                   rng.uniform(0.1 * h, 0.9 * h, NUM_BLAZEPOSE)], -1)
+        self.visibility = np.full(NUM_BLAZEPOSE, 0.9)
+        self.presence = np.full(NUM_BLAZEPOSE, 0.95)
+        self.score = 0.9
+        self.detector_score = None if box is not None else 0.8
+        self.box = (0.25 * w, 0.05 * h, 0.75 * w, 0.95 * h)
+
+
+def fake_keypoints(image: np.ndarray, box: object = None) -> Pose:
+    return FakePose(image, box)
+
+
+@pytest.fixture(scope="module")
+def predictor(tmp_path_factory: pytest.TempPathFactory) -> Predictor:
+    body = write_tiny_body(tmp_path_factory.mktemp("body") / "tiny_body.npz")
+    plain = Predictor.from_files(body_model=body, network_config=TINY_NETWORK)
+    return Predictor(plain.loaded, keypoints=fake_keypoints)
+
+
+def _images(n: int, seed: int = 0) -> list[np.ndarray]:
+    return [np.asarray(Image.open(io.BytesIO(person_image(seed=seed + i))).convert("RGB"))
+            for i in range(n)]
+
+
+def test_a_refined_request_does_not_depend_on_its_batch(predictor: Predictor) -> None:
+    target = predictor.prepare(_images(3), [[10, 10, 150, 190], None, None], refine=True)
+    others = [predictor.prepare(_images(v, seed=10 * v), refine=r)
+              for v, r in ((1, True), (5, False), (2, True))]
+    alone = predictor.run([target])[0]
+    batched = predictor.run([others[0], target, *others[1:]])[1]
+    assert alone.refinement is not None and batched.refinement is not None
+    # The network's float32 output moves by ~1e-6 with the batch (oneDNN's kernels differ by
+    # batch size); ten Levenberg-Marquardt steps carry that to ~1e-4. The fit itself is per
+    # request in float64 (tests/unit/refine test that exactly).
+    tol = {"atol": 3e-4, "rtol": 1e-4}
+    torch.testing.assert_close(torch.from_numpy(alone.betas), torch.from_numpy(batched.betas),
+                               **tol)
+    torch.testing.assert_close(torch.from_numpy(alone.body_pose),
+                               torch.from_numpy(batched.body_pose), **tol)
+    for a, b in zip(alone.views, batched.views, strict=True):
+        torch.testing.assert_close(torch.from_numpy(a.full_image_camera.translation),
+                                   torch.from_numpy(b.full_image_camera.translation), **tol)
+
+
+def test_refinement_lowers_the_reprojection_error_it_reports(predictor: Predictor) -> None:
+    rec = predictor.run([predictor.prepare(_images(3, seed=5), refine=True)])[0]
+    report = rec.refinement
+    assert report is not None and report.iterations > 0 and len(report.views) == 3
+    for view in report.views:
+        assert view.num_keypoints >= 6
+        if view.applied:
+            assert view.error_after_px is not None and view.error_before_px is not None
+            assert view.error_after_px <= view.error_before_px
+    assert rec.network_estimate is not None
+    assert rec.network_estimate.global_orient_aa.shape == (3, 3)
+
+
+def test_without_refinement_the_estimate_is_the_networks(predictor: Predictor) -> None:
+    images = _images(2, seed=7)
+    plain = predictor.run([predictor.prepare(images, [[5, 5, 150, 190]] * 2)])[0]
+    refined = predictor.run([predictor.prepare(images, [[5, 5, 150, 190]] * 2, refine=True)])[0]
+    assert plain.refinement is None and plain.network_estimate is None
+    assert refined.network_estimate is not None
+    np.testing.assert_allclose(refined.network_estimate.betas, plain.betas, atol=1e-9)
+    np.testing.assert_allclose(refined.network_estimate.body_pose_aa, plain.body_pose_aa,
+                               atol=1e-9)
+
+
+def test_the_tiny_body_falls_back_to_its_joint_regressor(predictor: Predictor) -> None:
+    stage = predictor.refiner
+    assert stage is not None
+    assert stage.refiner.num_points == len(stage.indices) == 14  # the points that name a joint
