@@ -22,11 +22,12 @@ os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(64 * 1024 * 1024))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from fastapi import FastAPI  # noqa: E402
+from starlette.middleware.cors import CORSMiddleware  # noqa: E402
 from starlette.types import ASGIApp, Message, Receive, Scope, Send  # noqa: E402
 
 from service.admission import Admission, AdmissionMiddleware  # noqa: E402
 from service.batching import Batcher  # noqa: E402
-from service.errors import RequestId, install_error_handlers  # noqa: E402
+from service.errors import REQUEST_ID_HEADER, RequestId, install_error_handlers  # noqa: E402
 from service.limits import BodySizeLimit  # noqa: E402
 from service.metrics import Metrics  # noqa: E402
 from service.routes import health, reconstruct  # noqa: E402
@@ -181,4 +182,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics=metrics))
     app.add_middleware(RequestId)  # every response, a 500 or a door's 429 included, has the id
     app.add_middleware(RequestCounter, metrics=metrics)  # counts every answer, whoever gave it
+    if settings.cors_origins:
+        # Outermost: preflights are answered before admission or auth, and every answer
+        # (a door's 429, a 401) carries the CORS headers a browser needs to read it.
+        app.add_middleware(
+            CORSMiddleware, allow_origins=list(settings.cors_origins),
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Accept", "Content-Type", REQUEST_ID_HEADER],
+            expose_headers=[REQUEST_ID_HEADER, "Retry-After", "X-UHMR-Queue-Ms",
+                            "X-UHMR-Inference-Ms", "X-UHMR-Total-Ms", "X-UHMR-Batch-Requests",
+                            "X-UHMR-Batch-Views"],
+            max_age=600)
     return app

@@ -80,8 +80,11 @@ class Settings(BaseSettings):
     api_keys: Annotated[tuple[str, ...], NoDecode] = Field(
         default=(), description="comma-separated Bearer keys for /reconstruct and /info; "
                                 "empty: no keys needed")
+    cors_origins: Annotated[tuple[str, ...], NoDecode] = Field(
+        default=(), description="comma-separated origins (e.g. https://app.example.org, or *) "
+                                "whose pages may call the API from a browser; empty: no CORS")
 
-    @field_validator("api_keys", mode="before")
+    @field_validator("api_keys", "cors_origins", mode="before")
     @classmethod
     def _split_keys(cls, value: object) -> object:
         if isinstance(value, str):

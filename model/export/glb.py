@@ -126,11 +126,11 @@ def body_scene_glb(
 
     trimesh = _trimesh()
     export_glb = _trimesh("trimesh.exchange.gltf").export_glb
-    mesh = trimesh.Trimesh(
-        vertices=np.asarray(vertices, dtype=np.float64),
-        faces=np.asarray(faces, dtype=np.int64),
-        process=False,
-    )
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    # Smooth shading in any viewer: per-vertex NORMAL, unit length as glTF requires.
+    mesh.vertex_normals = vertex_normals(vertices, faces)
     mesh.visual = trimesh.visual.TextureVisuals(
         material=trimesh.visual.material.PBRMaterial(
             name="body", baseColorFactor=[180, 180, 190, 255], metallicFactor=0.0,
@@ -168,8 +168,32 @@ def body_scene_glb(
             nodes.append(node)
             roots.append(len(nodes) - 1)
 
-    data: bytes = export_glb(scene, include_normals=False, tree_postprocessor=add_cameras)
+    data: bytes = export_glb(scene, include_normals=True, tree_postprocessor=add_cameras)
     return data
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals of a triangle mesh.
+
+    Args:
+        vertices: (M, 3) float64 positions.
+        faces: (F, 3) int64 triangle indices, counter-clockwise seen from outside.
+
+    Returns:
+        (M, 3) float64 unit normals; a vertex on no face of non-zero area gets +Y, so every
+        normal is a unit vector (the glTF validator's ``ACCESSOR_NON_UNIT``).
+    """
+    import numpy as np
+
+    tri = vertices[faces]  # (F, 3, 3)
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), |n| = 2 area
+    normals = np.zeros_like(vertices, dtype=np.float64)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], face_n)
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    out: np.ndarray = np.where(norm > 1e-12, normals / np.maximum(norm, 1e-300),
+                               np.array([0.0, 1.0, 0.0]))
+    return out
 
 
 def _set_buffer_view_targets(tree: dict[str, Any]) -> None:
