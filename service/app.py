@@ -97,7 +97,7 @@ def _load(state: ServiceState) -> None:
         detector=s.detector,
     )
     info = predictor.loaded.describe()
-    if info["random_weights"]:
+    if info["warning"]:
         logger.warning("!" * 80)
         logger.warning("SERVING %s", info["warning"])
         logger.warning("!" * 80)

@@ -160,7 +160,7 @@ class ReconstructResponse(BaseModel):
         "mesh_glb_base64": "Z2xURgIAAAA...",
         "timing": {"queue_ms": 4.2, "inference_ms": 61.0, "total_ms": 80.3},
         "batch": {"requests": 3, "views": 9},
-        "model": {"weights": "demo", "random_weights": False},
+        "model": {"weights": "demo", "random_weights": False, "trained_on": "synthetic"},
     }})
 
     betas: list[float] = Field(description="10 shape coefficients, shared by all views")
@@ -179,7 +179,9 @@ class ReconstructResponse(BaseModel):
                           "estimate); absent with mesh=none")
     timing: TimingPublic
     batch: BatchPublic
-    model: dict[str, object] = Field(description="weights source; random_weights is a warning")
+    model: dict[str, object] = Field(
+        description="weights source; trained_on: synthetic, real, mixed, nothing (random "
+                    "weights) or unknown; /info's warning says what that means")
 
 
 class HealthResponse(BaseModel):
@@ -195,7 +197,8 @@ class InfoResponse(BaseModel):
     """What the service runs and its limits."""
 
     model: dict[str, object] = Field(description="weights, checkpoint, body model, config")
-    warning: str | None = Field(description="set when the network has random weights")
+    warning: str | None = Field(description="set when the network has random weights or was "
+                                            "trained on synthetic renders only")
     limits: dict[str, object]
     batching: dict[str, object]
     ready: bool

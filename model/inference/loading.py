@@ -26,6 +26,14 @@ RANDOM_WEIGHTS_WARNING = (
     "reconstruction is noise. Set UHMR_CHECKPOINT (or UHMR_OFFICIAL_CHECKPOINT), or ship "
     f"{DEMO_CHECKPOINT.name} in model/assets/."
 )
+SYNTHETIC_WARNING = (
+    "SYNTHETIC TRAINING ONLY: this network has seen only the project's synthetic renders, never "
+    "a photograph, so on real photos its poses and cameras can be wrong (a person facing the "
+    "camera may come back seen from behind). Keypoint refinement (?refine=keypoints, the "
+    "default with UHMR_DETECTOR=blazepose) fits the result to keypoints found by a model "
+    "trained on real photos, which helps but cannot make up for the network. For real use load "
+    "real weights: UHMR_OFFICIAL_CHECKPOINT=<an official U-HMR release> or UHMR_CHECKPOINT."
+)
 RANDOM_SEED = 0  # random weights are seeded so that two processes serve the same network
 
 WeightsSource = Literal["checkpoint", "official", "demo", "random"]
@@ -56,6 +64,24 @@ class LoadedModel:
     def random_weights(self) -> bool:
         return self.weights == "random"
 
+    @property
+    def trained_on(self) -> str:
+        """``synthetic``, ``real``, ``mixed``, ``nothing`` (random weights) or ``unknown``."""
+        if self.random_weights:
+            return "nothing"
+        if self.weights == "official":  # the releases train on Human3.6M, MPI-INF-3DHP, ...
+            return "real"
+        return str(self.metadata.get("trained_on") or "unknown")
+
+    @property
+    def warning(self) -> str | None:
+        """What a user must know before trusting the results, or None."""
+        if self.random_weights:
+            return RANDOM_WEIGHTS_WARNING
+        if self.trained_on == "synthetic":
+            return SYNTHETIC_WARNING
+        return None
+
     def describe(self) -> dict[str, Any]:
         """JSON-ready description for logs and the service's /info."""
         params = sum(p.numel() for p in self.network.parameters())
@@ -63,7 +89,8 @@ class LoadedModel:
             "weights": self.weights,
             "checkpoint": self.checkpoint,
             "random_weights": self.random_weights,
-            "warning": RANDOM_WEIGHTS_WARNING if self.random_weights else None,
+            "trained_on": self.trained_on,
+            "warning": self.warning,
             "body_model": self.body_model,
             "input_size": self.input_size,
             "parameters": int(params),

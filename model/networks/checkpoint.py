@@ -35,6 +35,7 @@ class CheckpointMetadata:
 
     body_model: str = ""  # the body model the losses used, e.g. "embedded default" or a file
     training_data: str = ""  # what it was trained on (datasets, synthetic shards, steps)
+    trained_on: str = ""  # the kind of images: "synthetic" (renders only), "real", "mixed"
     metrics: dict[str, float] = field(default_factory=dict)  # e.g. {"val_mpjpe_mm_4v": 61.2}
     notes: str = ""  # free text
 

@@ -56,6 +56,7 @@ def save_model_checkpoint(path: Path, model: nn.Module, config: ExperimentConfig
     metadata = CheckpointMetadata(
         body_model=config.train.body_model or "embedded default body",
         training_data=f"{config.train.train_data} ({step} steps of {config.train.batch_size})",
+        trained_on="synthetic",  # `open_dataset` reads `uhmr synth` renders only
         metrics={k: float(v) for k, v in metrics.items()},
         notes=json.dumps({"step": step, "experiment": experiment_to_dict(config)}),
     )

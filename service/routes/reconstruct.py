@@ -202,6 +202,7 @@ async def reconstruct(
     body["timing"] = timing
     body["batch"] = batch
     body["model"] = {"weights": state.model_info.get("weights"),
-                     "random_weights": bool(state.model_info.get("random_weights"))}
+                     "random_weights": bool(state.model_info.get("random_weights")),
+                     "trained_on": state.model_info.get("trained_on")}
     checked = ReconstructResponse.model_validate(body)
     return JSONResponse(checked.model_dump(mode="json", exclude_none=True))

@@ -47,7 +47,7 @@ def test_views_with_and_without_boxes(client: httpx.Client, views: int) -> None:
         assert k[0, 2] == pytest.approx(W / 2) and k[1, 2] == pytest.approx(H / 2)
     assert body.batch.views >= views and body.batch.requests >= 1
     assert body.timing.total_ms >= body.timing.inference_ms > 0
-    assert body.model["random_weights"] is True
+    assert body.model["random_weights"] is True and body.model["trained_on"] == "nothing"
     glb = read_glb(base64.b64decode(body.mesh_glb_base64 or ""))
     assert len(glb.cameras) == views
     assert glb.extras["betas"] == pytest.approx(body.betas)
@@ -135,6 +135,7 @@ def test_health_ready_info_docs(server: str, client: httpx.Client) -> None:
     assert httpx.get(server + "/metrics").status_code == 200
     info = client.get("/info").json()
     assert info["model"]["random_weights"] is True and "RANDOM WEIGHTS" in info["warning"]
+    assert info["model"]["trained_on"] == "nothing"
     assert info["limits"]["max_views"] == 16 and info["model"]["body_model"].endswith(".npz")
     docs = httpx.get(server + "/docs")
     assert docs.status_code == 200 and "swagger" in docs.text.lower()
