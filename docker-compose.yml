@@ -17,6 +17,7 @@ x-uhmr-environment: &uhmr-environment
   # model (paths are inside the container: /models is the read-only mount below)
   UHMR_CHECKPOINT:
   UHMR_OFFICIAL_CHECKPOINT:
+  UHMR_OFFICIAL_CONFIG:
   UHMR_SMPL_FILE:
   UHMR_NETWORK_CONFIG:
   UHMR_DEVICE:

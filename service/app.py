@@ -30,7 +30,7 @@ from service.batching import Batcher  # noqa: E402
 from service.errors import REQUEST_ID_HEADER, RequestId, install_error_handlers  # noqa: E402
 from service.limits import BodySizeLimit  # noqa: E402
 from service.metrics import Metrics  # noqa: E402
-from service.routes import health, reconstruct  # noqa: E402
+from service.routes import health, pages, reconstruct  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from service.state import ServiceState  # noqa: E402
 
@@ -95,6 +95,7 @@ def _load(state: ServiceState) -> None:
         network_config=s.network_config,
         device=s.device,
         detector=s.detector,
+        official_config=s.official_config,
     )
     info = predictor.loaded.describe()
     if info["warning"]:
@@ -162,6 +163,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ),
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # /docs and /redoc come from service.routes.pages, with local assets
+        redoc_url=None,
         # multipart parsing: one file over the limit still parses, so it gets a clear 422
         form_limits={"max_files": settings.max_views + 1,
                      "max_part_size": settings.max_boxes_bytes},
@@ -170,6 +173,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     app.include_router(health.router)
     app.include_router(reconstruct.router)
+    app.include_router(pages.router)
+    app.mount("/static", pages.static_files(), name="static")
     # Each add_middleware wraps the ones before: the last added sees a request first.
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes,
                        paths=("/reconstruct",))

@@ -22,6 +22,9 @@ class Settings(BaseSettings):
         default=None, description="our checkpoint (.safetensors); default: the demo checkpoint")
     official_checkpoint: Path | None = Field(
         default=None, description="an official U-HMR release file (.pth.tar) instead of ours")
+    official_config: Path | None = Field(
+        default=None, description="the official experiment YAML of UHMR_OFFICIAL_CHECKPOINT; "
+                                  "default: the released ResNet-50 / ViT-H sizes")
     smpl_file: Path | None = Field(
         default=None, description="SMPL model file (.pkl or .npz); default: the free body")
     network_config: str | None = Field(
@@ -95,6 +98,8 @@ class Settings(BaseSettings):
     def _check(self) -> "Settings":
         if self.checkpoint is not None and self.official_checkpoint is not None:
             raise ValueError("set UHMR_CHECKPOINT or UHMR_OFFICIAL_CHECKPOINT, not both")
+        if self.official_config is not None and self.official_checkpoint is None:
+            raise ValueError("UHMR_OFFICIAL_CONFIG goes with UHMR_OFFICIAL_CHECKPOINT")
         if self.max_file_bytes > self.max_request_bytes:
             raise ValueError("UHMR_MAX_FILE_BYTES must not exceed UHMR_MAX_REQUEST_BYTES")
         return self

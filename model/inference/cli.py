@@ -43,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="our checkpoint (.safetensors); default: the demo checkpoint")
     parser.add_argument("--official-checkpoint", type=Path, default=None,
                         help="an official U-HMR release file (.pth.tar)")
+    parser.add_argument("--official-config", type=Path, default=None,
+                        help="the official experiment YAML that release was trained with "
+                             "(experiments/<dataset>/<name>.yaml); default: the released sizes")
     parser.add_argument("--body", type=Path, default=None,
                         help="SMPL model file; default: the embedded body")
     parser.add_argument("--network-config", default=None,
@@ -131,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
         network_config=args.network_config,
         device=args.device,
         detector=args.detector,
+        official_config=args.official_config,
     )
     try:  # the service's decode-and-crop path, so both give the same result for a file
         refine = args.refine == "keypoints" and predictor.keypoints is not None

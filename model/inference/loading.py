@@ -155,8 +155,15 @@ def load_network(
     checkpoint: Path | None = None,
     official_checkpoint: Path | None = None,
     network_config: str | None = None,
+    official_config: Path | None = None,
 ) -> tuple[nn.Module, UHMRConfig, WeightsSource, str | None, dict[str, Any]]:
-    """The network and where its weights came from (see the module docstring for the order)."""
+    """The network and where its weights came from (see the module docstring for the order).
+
+    `official_config` is the official experiment YAML an official checkpoint was trained with
+    (`model.networks.official_config`); only with `official_checkpoint`.
+    """
+    if official_config is not None and official_checkpoint is None:
+        raise ModelLoadError("an official experiment YAML goes with an official checkpoint")
     if checkpoint is not None and official_checkpoint is not None:
         raise ModelLoadError("give a checkpoint or an official checkpoint, not both")
     if network_config is not None and checkpoint is not None:
@@ -179,7 +186,12 @@ def load_network(
         path = Path(official_checkpoint)
         if not path.is_file():
             raise ModelLoadError(f"official checkpoint {path} does not exist")
-        network = load_official_checkpoint(path)
+        if official_config is not None and not Path(official_config).is_file():
+            raise ModelLoadError(f"official experiment YAML {official_config} does not exist")
+        try:
+            network = load_official_checkpoint(path, official_config)
+        except ValueError as e:  # OfficialConfigError names the YAML key
+            raise ModelLoadError(str(e)) from e
         return network, network.config, "official", str(path), {}
     config = parse_network_config(network_config) if network_config else demo_config()
     logger.warning("!" * 80)
@@ -193,12 +205,13 @@ def load_model(
     official_checkpoint: Path | None = None,
     body_model: Path | None = None,
     network_config: str | None = None,
+    official_config: Path | None = None,
 ) -> LoadedModel:
     """Network + body model, ready for `model.inference.Predictor`."""
     from model.body.smpl import load_body_model
 
     network, config, source, path, metadata = load_network(
-        checkpoint, official_checkpoint, network_config
+        checkpoint, official_checkpoint, network_config, official_config
     )
     if body_model is not None and not Path(body_model).is_file():
         raise ModelLoadError(f"body model file {body_model} does not exist")

@@ -216,10 +216,13 @@ class Predictor:
         network_config: str | None = None,
         device: str = "cpu",
         detector: DetectorName = "none",
+        official_config: Path | None = None,
     ) -> Predictor:
-        """Load weights (ours, official, the demo checkpoint, or random) and the body model;
-        `detector` names the person detector (`model.inference.detection.build_detectors`)."""
-        loaded = load_model(checkpoint, official_checkpoint, body_model, network_config)
+        """Load weights (ours, official with its experiment YAML, the demo checkpoint, or
+        random) and the body model; `detector` names the person detector
+        (`model.inference.detection.build_detectors`)."""
+        loaded = load_model(checkpoint, official_checkpoint, body_model, network_config,
+                            official_config)
         person, keypoints = build_detectors(detector)
         return cls(loaded, device=device, detector=person, keypoints=keypoints)
 

@@ -1,12 +1,16 @@
-"""Honest labels: what a model was trained on travels from the checkpoint to /info and every
-response, with a warning for random weights and for synthetic-only training."""
+"""Loading: honest labels (what a model was trained on travels from the checkpoint to /info and
+every response, with a warning for random weights and for synthetic-only training) and the
+official experiment YAML passed through to the official loader."""
 
 from pathlib import Path
+
+import pytest
 
 from model.config import demo_config
 from model.inference.loading import (
     DEMO_CHECKPOINT,
     RANDOM_WEIGHTS_WARNING,
+    ModelLoadError,
     SYNTHETIC_WARNING,
     load_model,
 )
@@ -35,3 +39,15 @@ def test_the_trainer_records_synthetic_training(tmp_path: Path) -> None:
     save_model_checkpoint(path, UHMR(demo_config()), ExperimentConfig(), 1, {})
     assert read_checkpoint_header(path)[1].trained_on == "synthetic"
     assert load_model(path).describe()["trained_on"] == "synthetic"
+
+
+def test_an_official_yaml_is_passed_through_and_refusals_name_the_key(tmp_path: Path) -> None:
+
+    yaml = tmp_path / "bad.yaml"
+    yaml.write_text("MODEL:\n  SMPL_HEAD:\n    TYPE: transformer_decoder\n    IEF_ITERS: 2\n")
+    ckpt = tmp_path / "model_best.pth.tar"
+    ckpt.write_bytes(b"not read: the YAML is refused first")
+    with pytest.raises(ModelLoadError, match="IEF_ITERS"):
+        load_model(official_checkpoint=ckpt, official_config=yaml)
+    with pytest.raises(ModelLoadError, match="official checkpoint"):
+        load_model(official_config=yaml)
