@@ -10,8 +10,8 @@ from model.config import demo_config
 from model.inference.loading import (
     DEMO_CHECKPOINT,
     RANDOM_WEIGHTS_WARNING,
-    ModelLoadError,
     SYNTHETIC_WARNING,
+    ModelLoadError,
     load_model,
 )
 from model.networks.checkpoint import read_checkpoint_header
