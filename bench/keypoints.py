@@ -20,7 +20,8 @@ detection misses count as failures in "PCK, all views". A view is "swapped" when
 BlazePose's left and right limb points lowers their median error by half; a left/right pair
 (hips, knees, ankles, shoulders, elbows, wrists) is "swapped" when exchanging its two points
 lowers their summed error by half and by more than 10% of the box. Times are medians
-over views, after a warm-up, in one process with 1 and with 2 LiteRT threads.
+over views, after a warm-up, in one process with 1 and with 2 LiteRT threads; on a busy
+machine ``--timing-only`` reruns just that section of the results file.
 """
 
 from __future__ import annotations
@@ -160,9 +161,12 @@ def _group_rows(r: dict, key: str) -> list[str]:
     return rows
 
 
-def timing(views: list[np.ndarray], boxes: list[tuple[float, ...]], threads: int) -> list[float]:
-    """Median ms per view: detector (whole image, one pass), detector with tile search as run,
-    landmarks in a given box, the whole no-box call, and HOG (OpenCV at `threads` threads)."""
+def timing(views: list[np.ndarray], boxes: list[tuple[float, ...]], threads: int
+           ) -> list[tuple[float, float]]:
+    """Median (wall, process CPU) ms per view of: the detector (whole image, one pass), the
+    detector as run (tile search when needed), one landmark pass (crop, model, decoding) on
+    the detector's region, the call with a given box (two landmark passes), the whole call
+    without a box, and HOG (OpenCV at `threads` threads)."""
     import cv2
 
     cv2.setNumThreads(threads)
@@ -170,20 +174,58 @@ def timing(views: list[np.ndarray], boxes: list[tuple[float, ...]], threads: int
     hog = HogPersonDetector()
     model(views[0])
     hog(views[0])
+    rois = [model.detect(v) for v in views]
 
-    def med(fn) -> float:  # noqa: ANN001
-        out = []
+    def med(fn) -> tuple[float, float]:  # noqa: ANN001
+        wall, cpu = [], []
         for i in range(len(views)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn(i)
-            out.append(time.perf_counter() - t0)
-        return 1e3 * float(np.median(out))
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
+
+    def one_pass(i: int) -> None:
+        found = rois[i]
+        if found is not None:
+            model.landmarks(views[i], found[0])
 
     return [med(lambda i: model._detect_once(views[i])),
             med(lambda i: model.detect(views[i])),
+            med(one_pass),
             med(lambda i: model(views[i], boxes[i])),
             med(lambda i: model(views[i])),
             med(lambda i: hog(views[i]))]
+
+
+def timing_section(root: str, num_views: int) -> list[str]:
+    """The "Time per view" section of the results."""
+    views, boxes = [], []
+    for view in iter_views(root):
+        views.append(view.image)
+        boxes.append(tuple(float(v) for v in view.arrays["person_box"]))
+        if len(views) >= num_views:
+            break
+    load = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+    lines = ["## Time per view", "",
+             f"{len(views)} views of {Path(root).name} (1000x1000), median ms per view, wall "
+             f"clock / CPU time of the process (all its threads). Load average before timing: "
+             f"{load} on {os.cpu_count()} CPUs: where it is above the CPU count, wall clock "
+             "includes waiting for the CPU and the CPU column is the better figure. Timed by "
+             f"`nice .venv/bin/python {' '.join(sys.argv)}`.", "",
+             "| LiteRT threads | detector, one pass | detector as run (tiles when needed) | "
+             "one landmark pass | call with a box (2 passes) | call without a box | HOG |",
+             "|---:|---|---|---|---|---|---|"]
+    for threads in (1, 2):
+        t = timing(views, boxes, threads)
+        lines.append(f"| {threads} | " + " | ".join(f"{w:.1f} / {c:.1f}" for w, c in t) + " |")
+    lines += ["", "Throughput of the whole no-box call, 1 LiteRT thread per interpreter: "
+              + ", ".join(f"{w} worker thread{'s' if w > 1 else ''} {throughput(views, w):.1f} "
+                          "views/s" for w in (1, 2)) + ".",
+              "", "Batching the landmark model (`resize_tensor_input` to N regions, 1 thread; "
+              "outputs equal to the one-region ones): wall ms per region "
+              + ", ".join(f"batch {n} {ms:.1f}" for n, ms in batch_timing()) + "."]
+    return lines
 
 
 def throughput(views: list[np.ndarray], workers: int) -> float:
@@ -227,8 +269,17 @@ def main() -> None:
     parser.add_argument("roots", nargs="+", help="synthetic sets made with --full-images")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/keypoints.md")
     parser.add_argument("--timing-views", type=int, default=40)
+    parser.add_argument("--timing-only", action="store_true",
+                        help="rerun the timing of the last set only and replace that section "
+                             "of --out (for a quieter machine)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.timing_only:
+        old = args.out.read_text().split("\n## Time per view")[0]
+        args.out.write_text(old + "\n" + "\n".join(timing_section(args.roots[-1],
+                                                                   args.timing_views)) + "\n")
+        print(args.out.read_text())
+        return
     body = load_default_body()
     model, hog = BlazePose(), HogPersonDetector()
     lines = ["# BlazePose keypoints on synthetic renders, and against HOG", "",
@@ -265,28 +316,7 @@ def main() -> None:
               "swapped | pairs swapped |",
               "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
               *detect_rows, "", *sections]
-    views, boxes = [], []
-    for view in iter_views(args.roots[-1]):
-        views.append(view.image)
-        boxes.append(tuple(float(v) for v in view.arrays["person_box"]))
-        if len(views) >= args.timing_views:
-            break
-    lines += ["## Time per view", "",
-              f"{len(views)} views of {Path(args.roots[-1]).name} (1000x1000), median ms; load "
-              "average before timing: " + " / ".join(f"{x:.1f}" for x in os.getloadavg()) + ".",
-              "",
-              "| LiteRT threads | detector, one pass | detector as run (tile search on a miss) | "
-              "landmarks in a given box | whole call, no box | HOG |",
-              "|---:|---:|---:|---:|---:|---:|"]
-    for threads in (1, 2):
-        t = timing(views, boxes, threads)
-        lines.append(f"| {threads} | " + " | ".join(f"{x:.1f}" for x in t) + " |")
-    lines += ["", "Throughput of the whole no-box call, 1 LiteRT thread per interpreter: "
-              + ", ".join(f"{w} worker thread{'s' if w > 1 else ''} {throughput(views, w):.1f} "
-                          "views/s" for w in (1, 2)) + ".",
-              "", "Batching the landmark model (`resize_tensor_input` to N regions, 1 thread; "
-              "outputs equal to the one-region ones): ms per region "
-              + ", ".join(f"batch {n} {ms:.1f}" for n, ms in batch_timing()) + "."]
+    lines += timing_section(args.roots[-1], args.timing_views)
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
