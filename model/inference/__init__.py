@@ -18,12 +18,8 @@ from model.inference.outputs import (
     ViewReconstruction,
     reconstruction_to_dict,
 )
-from model.inference.predictor import (
-    BOX_EXPAND,
-    Predictor,
-    PreparedRequest,
-    PreparedView,
-)
+from model.inference.predictor import BOX_EXPAND, Predictor
+from model.inference.prepared import PreparedRequest, PreparedView
 
 __all__ = [
     "BOX_EXPAND",

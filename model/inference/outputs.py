@@ -1,12 +1,9 @@
 """What a reconstruction returns: dataclasses of numpy arrays, and their JSON-ready form."""
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from model.inference.refinement import NetworkEstimate, RefinementReport
 
 BoxSource = Literal["given", "detected", "full_image"]
 Box = tuple[float, float, float, float]
@@ -51,6 +48,38 @@ class ViewReconstruction:
     detected_keypoints: ViewKeypoints | None = None  # what the keypoint model saw, if it ran
 
 
+@dataclass(frozen=True)
+class ViewRefinement:
+    """What refinement did with one view."""
+
+    applied: bool  # the view's camera was refined
+    reason: str  # refined, too_few_keypoints, not_improved, no_keypoints
+    num_keypoints: int  # confident keypoints used
+    error_before_px: float | None  # median reprojection error of those, network's estimate
+    error_after_px: float | None  # the same after refinement
+
+
+@dataclass(frozen=True)
+class RefinementReport:
+    """What refinement did with one request."""
+
+    applied: bool  # the body or a camera was changed
+    reason: str  # refined, not_improved, too_few_keypoints, no_keypoint_model, not_requested
+    iterations: int
+    time_ms: float  # the refinement of the request's batch
+    views: tuple[ViewRefinement, ...]
+
+
+@dataclass(frozen=True)
+class NetworkEstimate:
+    """The network's own estimate of a refined request, kept for comparison."""
+
+    betas: np.ndarray  # (10,)
+    body_pose_aa: np.ndarray  # (23, 3) axis-angle, radians
+    global_orient_aa: np.ndarray  # (V, 3) per view, axis-angle, radians
+    full_image_translation: np.ndarray  # (V, 3) per view, metres
+
+
 @dataclass
 class Reconstruction:
     """One person from V views: shared body, per-view cameras. M vertices, F faces."""
@@ -63,8 +92,8 @@ class Reconstruction:
     joints_3d: np.ndarray  # (17, 3) H36M joints in the body frame, metres
     root_joint: np.ndarray  # (3,) SMPL joint 0 (pelvis) in the body frame, metres
     views: list[ViewReconstruction]
-    refinement: "RefinementReport | None" = None  # set when refinement was asked for
-    network_estimate: "NetworkEstimate | None" = None  # the network's own, beside the refined
+    refinement: RefinementReport | None = None  # set when refinement was asked for
+    network_estimate: NetworkEstimate | None = None  # the network's own, beside the refined
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready parameters (no mesh); the layout of the service's response."""

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -32,7 +31,6 @@ from model.geometry.camera import (
     CROP_SIZE_PX,
     FOCAL_LENGTH_PX,
     cam_crop_to_full,
-    cam_full_to_crop,
     crop_intrinsics_in_full_image,
     full_image_focal,
     intrinsics_matrix,
@@ -40,9 +38,10 @@ from model.geometry.camera import (
     weak_cam_to_translation,
 )
 from model.geometry.rotation import matrix_to_axis_angle
+from model.inference.boxes import as_box, box_to_decoded, box_to_full, check_box, keypoints_to_full
 from model.inference.detection import KEYPOINT_MAX_SIDE, DetectorName, build_detectors
 from model.inference.errors import InferenceError
-from model.inference.images import MIN_BOX_SIDE_PX, MIN_IMAGE_SIDE_PX, decode_image
+from model.inference.images import MIN_IMAGE_SIDE_PX, decode_image
 from model.inference.loading import LoadedModel, load_model
 from model.inference.outputs import (
     Box,
@@ -52,15 +51,11 @@ from model.inference.outputs import (
     ViewKeypoints,
     ViewReconstruction,
 )
-from model.inference.refinement import (
-    KeypointStage,
-    NetworkEstimate,
-    RefinementReport,
-    not_refined,
-)
+from model.inference.prepared import PreparedRequest, PreparedView
+from model.inference.refinement import KeypointStage, refine_in_place
 
 if TYPE_CHECKING:
-    from model.inference.detection import KeypointDetector, PersonDetector, Pose
+    from model.inference.detection import KeypointDetector, PersonDetector
 
 logger = logging.getLogger(__name__)
 
@@ -81,89 +76,6 @@ def normalise_crop(crop: np.ndarray) -> torch.Tensor:
     x = crop.astype(np.float32) / np.float32(255.0)
     x = (x - _MEAN) / _STD
     return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
-
-
-@dataclass(frozen=True)
-class PreparedView:
-    """One view after cropping: what the network reads plus what maps results back."""
-
-    crop: torch.Tensor  # (3, S, S) float32, ImageNet-normalised
-    transform: CropTransform  # square crop box in the full image
-    box: Box  # person box used, full-image pixels (x1, y1, x2, y2)
-    box_source: BoxSource
-    image_size: tuple[int, int]  # full image (W, H), pixels, EXIF orientation applied
-    keypoints: ViewKeypoints | None = None  # the keypoint model's, full-image pixels
-
-
-@dataclass(frozen=True)
-class PreparedRequest:
-    """The views of one person, ready for `Predictor.run`."""
-
-    views: tuple[PreparedView, ...]
-    refine: bool = False  # fit the estimate to the views' keypoints after the forward pass
-
-    @property
-    def num_views(self) -> int:
-        return len(self.views)
-
-
-def _as_box(box: Sequence[float], view: int, where: str = "") -> Box:
-    try:
-        values = [float(v) for v in box]
-    except (TypeError, ValueError):
-        values = []
-    if len(values) != 4 or not all(np.isfinite(values)):
-        raise InferenceError(f"a box{where} is 4 finite numbers [x1, y1, x2, y2], got {box}",
-                             "box_wrong_shape", view, "box")
-    x1, y1, x2, y2 = values
-    if not (x2 > x1 and y2 > y1):
-        raise InferenceError(f"box{where} {values} needs x2 > x1 and y2 > y1",
-                             "box_wrong_order", view, "box")
-    return (x1, y1, x2, y2)
-
-
-def check_box(box: Box, size: tuple[int, int], view: int) -> None:
-    """A given box must lie inside its image and be at least `MIN_BOX_SIDE_PX` on each side.
-
-    Raises:
-        InferenceError: ``box_outside_image`` or ``box_too_small``.
-    """
-    w, h = size
-    x1, y1, x2, y2 = box
-    if x1 < 0 or y1 < 0 or x2 > w or y2 > h:
-        raise InferenceError(
-            f"box {list(box)} leaves the {w}x{h} image (EXIF orientation applied)",
-            "box_outside_image", view, "box")
-    if min(x2 - x1, y2 - y1) < MIN_BOX_SIDE_PX:
-        raise InferenceError(
-            f"box {list(box)} is {x2 - x1:g}x{y2 - y1:g} pixels; both sides must be at least "
-            f"{MIN_BOX_SIDE_PX}", "box_too_small", view, "box")
-
-
-def _box_to_decoded(box: Box, sx: float, sy: float) -> Box:
-    """A full-image box in the pixels of a reduced decode (inverse of `_box_to_full`)."""
-    x1, y1, x2, y2 = box
-    return ((x1 + 0.5) * sx - 0.5, (y1 + 0.5) * sy - 0.5,
-            (x2 + 0.5) * sx - 0.5, (y2 + 0.5) * sy - 0.5)
-
-
-def _keypoints_to_full(pose: Pose, sx: float, sy: float) -> ViewKeypoints:
-    points = np.asarray(pose.keypoints, dtype=np.float64)
-    scale = np.array([sx, sy])
-    return ViewKeypoints(
-        points=(points + 0.5) / scale - 0.5,
-        visibility=np.asarray(pose.visibility, dtype=np.float64),
-        presence=np.asarray(pose.presence, dtype=np.float64),
-        score=float(pose.score),
-        detector_score=None if pose.detector_score is None else float(pose.detector_score),
-    )
-
-
-def _box_to_full(box: Box, sx: float, sy: float, w: int, h: int) -> Box:
-    """A box in decoded-image pixels -> full-image pixels, clipped to the image."""
-    x1, y1, x2, y2 = box
-    return (max(0.0, (x1 + 0.5) / sx - 0.5), max(0.0, (y1 + 0.5) / sy - 0.5),
-            min(float(w), (x2 + 0.5) / sx - 0.5), min(float(h), (y2 + 0.5) / sy - 0.5))
 
 
 class Predictor:
@@ -282,7 +194,7 @@ class Predictor:
         for i, data in enumerate(files):
             box = None if boxes is None else boxes[i]
             if box is not None:
-                box = _as_box(box, i)
+                box = as_box(box, i)
 
             def scale(size: tuple[int, int], box: Box | None = box) -> float:
                 return self.decode_scale(size, box)
@@ -382,21 +294,21 @@ class Predictor:
         box: Box | None = None
         source: BoxSource = "full_image"
         if given is not None:
-            box, source = _as_box(given, i), "given"
+            box, source = as_box(given, i), "given"
             check_box(box, size, i)
         seen = None
         if self.keypoints is not None and (given is None or with_keypoints):
-            inside = None if box is None else _box_to_decoded(box, sx, sy)
+            inside = None if box is None else box_to_decoded(box, sx, sy)
             pose = self.keypoints(image, inside)
             if pose is not None:
-                seen = _keypoints_to_full(pose, sx, sy)
+                seen = keypoints_to_full(pose, sx, sy)
                 if box is None:
-                    box, source = _box_to_full(_as_box(pose.box, i, " (keypoints)"), sx, sy,
+                    box, source = box_to_full(as_box(pose.box, i, " (keypoints)"), sx, sy,
                                                w, h), "detected"
         elif box is None and self.detector is not None:
             found = self.detector(image)
             if found is not None:
-                box, source = _box_to_full(_as_box(found, i, " (detector)"), sx, sy, w, h), \
+                box, source = box_to_full(as_box(found, i, " (detector)"), sx, sy, w, h), \
                     "detected"
         if box is None or min(box[2] - box[0], box[3] - box[1]) < 1.0:
             box, source = (0.0, 0.0, float(w), float(h)), "full_image"
@@ -432,8 +344,8 @@ class Predictor:
         betas = out.betas.double().cpu()  # (B, 10)
         cam = out.cam.double().cpu()  # (B, V, 3)
         focal = full_image_focal(image_size)  # (B, V)
-        refined = self._refine(requests, betas, pose, rot, cam, centers, sizes, image_size,
-                               focal, view_mask)  # updates betas, pose, rot, cam in place
+        refined = refine_in_place(self.refiner, requests, betas, pose, rot, cam, centers,
+                                  sizes, image_size, focal, view_mask)  # betas ... cam updated
         cam_t = weak_cam_to_translation(cam)  # (B, V, 3)
         eye = torch.eye(3, device=self.device).expand(b, 3, 3)
         dtype = out.betas.dtype
@@ -494,38 +406,6 @@ class Predictor:
                 refinement=None if (r := refined[i]) is None else r[0],
                 network_estimate=None if r is None else r[1],
             ))
-        return results
-
-    def _refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,
-                pose: torch.Tensor, rot: torch.Tensor, cam: torch.Tensor, centers: torch.Tensor,
-                sizes: torch.Tensor, image_size: torch.Tensor, focal: torch.Tensor,
-                view_mask: torch.Tensor) -> list[tuple[RefinementReport, NetworkEstimate] | None]:
-        """Refine the requests that asked for it, in place; their reports and the network's own
-        estimates (None for the others). Float64 CPU tensors as in `run`."""
-        wanted = [i for i, r in enumerate(requests) if r.refine]
-        results: list[tuple[RefinementReport, NetworkEstimate] | None] = [None] * len(requests)
-        if not wanted:
-            return results
-        full_t = cam_crop_to_full(cam, centers, sizes, image_size, focal)  # (B, V, 3)
-        networks = []
-        for i in wanted:
-            n = requests[i].num_views
-            networks.append(NetworkEstimate(
-                betas[i].numpy().copy(), matrix_to_axis_angle(pose[i]).numpy(),
-                matrix_to_axis_angle(rot[i, :n]).numpy(), full_t[i, :n].numpy().copy()))
-            results[i] = (not_refined("no_keypoint_model", n), networks[-1])
-        if self.refiner is None:
-            return results
-        idx = torch.tensor(wanted)
-        out, reports = self.refiner.refine(
-            [requests[i] for i in wanted], betas[idx], pose[idx], rot[idx], full_t[idx],
-            focal[idx], image_size[idx], sizes[idx], view_mask[idx])
-        for n, i in enumerate(wanted):
-            results[i] = (reports[n], networks[n])
-            if reports[n].applied:
-                betas[i], pose[i], rot[i] = out.betas[n], out.body_pose[n], out.global_orient[n]
-                cam[i] = cam_full_to_crop(out.translation[n], centers[i], sizes[i],
-                                          image_size[i], focal[i])
         return results
 
     def predict(

@@ -13,49 +13,19 @@ full-image cameras are turned back into each view's weak-perspective crop camera
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from model.body.smpl import SMPL
+from model.geometry.camera import cam_crop_to_full, cam_full_to_crop
+from model.geometry.rotation import matrix_to_axis_angle
+from model.inference.outputs import NetworkEstimate, RefinementReport, ViewRefinement
+from model.inference.prepared import PreparedRequest
 
 if TYPE_CHECKING:
-    from model.inference.predictor import PreparedRequest
     from model.refine import Refinement
-
-
-@dataclass(frozen=True)
-class ViewRefinement:
-    """What refinement did with one view."""
-
-    applied: bool  # the view's camera was refined
-    reason: str  # refined, too_few_keypoints, not_improved, no_keypoints
-    num_keypoints: int  # confident keypoints used
-    error_before_px: float | None  # median reprojection error of those, network's estimate
-    error_after_px: float | None  # the same after refinement
-
-
-@dataclass(frozen=True)
-class RefinementReport:
-    """What refinement did with one request."""
-
-    applied: bool  # the body or a camera was changed
-    reason: str  # refined, not_improved, too_few_keypoints, no_keypoint_model, not_requested
-    iterations: int
-    time_ms: float  # the refinement of the request's batch
-    views: tuple[ViewRefinement, ...]
-
-
-@dataclass(frozen=True)
-class NetworkEstimate:
-    """The network's own estimate of a refined request, kept for comparison."""
-
-    betas: np.ndarray  # (10,)
-    body_pose_aa: np.ndarray  # (23, 3) axis-angle, radians
-    global_orient_aa: np.ndarray  # (V, 3) per view, axis-angle, radians
-    full_image_translation: np.ndarray  # (V, 3) per view, metres
 
 
 def not_refined(reason: str, num_views: int) -> RefinementReport:
@@ -140,3 +110,37 @@ def _request_reason(views: Sequence[ViewRefinement]) -> str:
     if reasons <= {"too_few_keypoints", "no_keypoints"}:
         return "too_few_keypoints"
     return "not_improved"
+
+
+def refine_in_place(stage: KeypointStage | None, requests: Sequence[PreparedRequest],
+                betas: torch.Tensor,
+            pose: torch.Tensor, rot: torch.Tensor, cam: torch.Tensor, centers: torch.Tensor,
+            sizes: torch.Tensor, image_size: torch.Tensor, focal: torch.Tensor,
+            view_mask: torch.Tensor) -> list[tuple[RefinementReport, NetworkEstimate] | None]:
+    """Refine the requests that asked for it, in place; their reports and the network's own
+    estimates (None for the others). Float64 CPU tensors as in `run`."""
+    wanted = [i for i, r in enumerate(requests) if r.refine]
+    results: list[tuple[RefinementReport, NetworkEstimate] | None] = [None] * len(requests)
+    if not wanted:
+        return results
+    full_t = cam_crop_to_full(cam, centers, sizes, image_size, focal)  # (B, V, 3)
+    networks = []
+    for i in wanted:
+        n = requests[i].num_views
+        networks.append(NetworkEstimate(
+            betas[i].numpy().copy(), matrix_to_axis_angle(pose[i]).numpy(),
+            matrix_to_axis_angle(rot[i, :n]).numpy(), full_t[i, :n].numpy().copy()))
+        results[i] = (not_refined("no_keypoint_model", n), networks[-1])
+    if stage is None:
+        return results
+    idx = torch.tensor(wanted)
+    out, reports = stage.refine(
+        [requests[i] for i in wanted], betas[idx], pose[idx], rot[idx], full_t[idx],
+        focal[idx], image_size[idx], sizes[idx], view_mask[idx])
+    for n, i in enumerate(wanted):
+        results[i] = (reports[n], networks[n])
+        if reports[n].applied:
+            betas[i], pose[i], rot[i] = out.betas[n], out.body_pose[n], out.global_orient[n]
+            cam[i] = cam_full_to_crop(out.translation[n], centers[i], sizes[i],
+                                      image_size[i], focal[i])
+    return results

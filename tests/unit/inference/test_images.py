@@ -8,8 +8,8 @@ import pytest
 from PIL import Image
 
 from model.inference import MIN_BOX_SIDE_PX, MIN_IMAGE_SIDE_PX, InferenceError, decode_image
+from model.inference.boxes import check_box
 from model.inference.images import sniff_format
-from model.inference.predictor import check_box
 
 
 def _encode(image: Image.Image, fmt: str, **kw: object) -> bytes:
