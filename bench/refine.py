@@ -200,10 +200,11 @@ def markdown(results: dict[str, Any], meta: dict[str, Any]) -> str:
              f"Command: `{meta['command']}`", "",
              f"Keypoints: projected true H36M-17 joints, Gaussian noise sigma {meta['noise_px']}"
              f" px at a 256 px crop, {100 * meta['dropout']:.0f}% dropout, joints outside the "
-             f"crop missing. Samples per view count: first {meta['max_samples'] or 'all'}.",
-             ""]
+             "crop missing.", ""]
     for data, per_views in results["accuracy"].items():
-        lines += [f"## {data}", "",
+        first = per_views[min(per_views)]["network"]
+        lines += [f"## {data}", "", f"{first['samples']:.0f} samples, each with every view count "
+                  "(nested views).", "",
                   "| views | estimate | MPJPE (mm) | PA-MPJPE (mm) | root error (deg, median) "
                   "| vs network 1-view MPJPE | reproj. before / after (px, median) "
                   "| views refined | ms / request (batched) |",
@@ -220,16 +221,17 @@ def markdown(results: dict[str, Any], meta: dict[str, Any]) -> str:
         lines.append("")
     lines += [f"## Time of one {meta['timing_views']}-view request (batch 1)", "",
               "Wall time of `KeypointRefiner.refine` (median, 90th percentile, fastest) and the "
-              "thread's CPU time (median), one intra-op thread; 1-minute load average "
-              f"{meta.get('load_average', [math.nan] * 2)[0]:.1f} before and "
-              f"{meta.get('load_average', [math.nan] * 2)[1]:.1f} after (2 cores).", "",
+              "thread's CPU time (median), one intra-op thread; the machine's 1-minute load "
+              "average (2 cores, other jobs running) before and after.", "",
               "| refiner | iterations | wall median (ms) | wall p90 (ms) | wall min (ms) "
-              "| CPU median (ms) | requests |",
-              "|---|---:|---:|---:|---:|---:|---:|"]
+              "| CPU median (ms) | requests | load |",
+              "|---|---:|---:|---:|---:|---:|---:|---|"]
     for name, t in results["timing"].items():
         lines.append(f"| {name} | {meta['iterations'][name]} | {t['median_ms']:.1f} | "
                      f"{t['p90_ms']:.1f} | {t.get('min_ms', math.nan):.1f} | "
-                     f"{t.get('cpu_median_ms', math.nan):.1f} | {t['requests']:.0f} |")
+                     f"{t.get('cpu_median_ms', math.nan):.1f} | {t['requests']:.0f} | "
+                     f"{t.get('load_before', math.nan):.1f} / "
+                     f"{t.get('load_after', math.nan):.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -237,7 +239,7 @@ def combine(paths: list[Path], out: Path | None) -> int:
     """One report from the JSON files of several runs (their datasets and timings merged)."""
     runs = [json.loads(p.read_text()) for p in paths]
     meta = dict(runs[0]["meta"])
-    meta["command"] = "`; `".join(r["meta"]["command"] for r in runs)
+    meta["command"] = "`, `".join(r["meta"]["command"] for r in runs)
     meta["iterations"] = {k: v for r in runs for k, v in r["meta"]["iterations"].items()}
     results: dict[str, Any] = {"accuracy": {}, "timing": {}}
     for r in runs:
@@ -276,6 +278,8 @@ def main() -> int:
     parser.add_argument("--noise-seed", type=int, default=7)
     parser.add_argument("--timing-views", type=int, default=4)
     parser.add_argument("--timing-requests", type=int, default=50)
+    parser.add_argument("--timing-only", action="store_true",
+                        help="skip the accuracy tables (time the first --data set only)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="Markdown report (+ .json)")
     args = parser.parse_args()
@@ -302,15 +306,17 @@ def main() -> int:
         dataset = open_dataset(path, model.config.image_size)
         first = first or dataset
         args.current = name
-        accuracy[name] = evaluate(model, body, dataset, args.views, refiners, args)
+        if not args.timing_only:
+            accuracy[name] = evaluate(model, body, dataset, args.views, refiners, args)
     load_before = os.getloadavg()[0]
     timed = timing(model, first, refiners, args) if args.timing_requests else {}
-    load = (load_before, os.getloadavg()[0])
+    for row in timed.values():
+        row["load_before"], row["load_after"] = load_before, os.getloadavg()[0]
     meta = {"checkpoint": Path(args.checkpoint).name, "cpu": cpu_name(),
             "torch": torch.__version__, "threads": args.threads,
             "date": time.strftime("%Y-%m-%d"), "command": " ".join(["python", *sys.argv]),
             "noise_px": args.noise_px, "dropout": args.dropout, "max_samples": args.max_samples,
-            "timing_views": args.timing_views, "load_average": load,
+            "timing_views": args.timing_views,
             "iterations": {name: r.config.iterations for name, (_, r) in refiners.items()},
             "config": {name: dataclasses.asdict(r.config) for name, (_, r) in refiners.items()}}
     results = {"accuracy": accuracy, "timing": timed}

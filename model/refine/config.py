@@ -11,7 +11,7 @@ from dataclasses import dataclass
 class RefineConfig:
     """Keypoint refinement of the network's estimate (`model.refine.fit.KeypointRefiner`)."""
 
-    iterations: int = 10  # Levenberg-Marquardt steps (fixed: the same work for every request)
+    iterations: int = 8  # Levenberg-Marquardt steps (fixed: the same work for every request)
     damping: float = 1e-2  # initial LM damping (x the Hessian's diagonal), per request
     min_confidence: float = 0.3  # a keypoint counts as confident from this confidence on
     min_keypoints: int = 6  # a view with fewer confident keypoints keeps the network's camera

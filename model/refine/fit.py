@@ -318,11 +318,11 @@ class KeypointRefiner:
             lm = hess + torch.diag_embed(damping[:, None] * hess.diagonal(dim1=1, dim2=2)
                                          + 1e-9)
             chol, info = torch.linalg.cholesky_ex(lm)  # SPD: GN Hessian + damping
-            if bool((info == 0).all()):
-                delta = -torch.cholesky_solve(grad[..., None], chol)[..., 0]
-            else:
-                delta = -torch.linalg.solve(lm, grad[..., None])[..., 0]
-            delta = delta * free  # (B, P)
+            delta = -torch.cholesky_solve(grad[..., None], chol)[..., 0]
+            if bool((info != 0).any()):  # not numerically SPD: LU for those requests only
+                lu = -torch.linalg.solve(lm, grad[..., None])[..., 0]
+                delta = torch.where((info != 0)[:, None], lu, delta)
+            delta = delta.nan_to_num(0.0, 0.0, 0.0) * free  # (B, P)
             candidate = state.step(delta)
             last = i == iterations - 1
             e2_c, prior_c, hess_c, grad_c = linear_system(
