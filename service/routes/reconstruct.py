@@ -101,9 +101,14 @@ async def reconstruct(
     images: Annotated[list[UploadFile], File(
         description="the views of one person: JPEG, PNG or WebP (sniffed from the bytes)")],
     boxes: Annotated[str | None, Form(
-        description="JSON array aligned with images: [x1, y1, x2, y2] in pixels of the image "
-                    "as decoded with its EXIF orientation applied, or null to detect",
-        examples=['[[250, 60, 390, 440], null]'])] = None,
+        # The format lives in the description: Swagger UI pre-fills the first example (or
+        # "string" without one), and anything there but "" fails a one-image "Try it out"
+        # (a two-entry example: boxes_wrong_count).
+        description="optional; leave empty to detect the person in every view. A JSON array "
+                    "with one entry per image, in upload order: [x1, y1, x2, y2] in pixels of "
+                    "the image as decoded with its EXIF orientation applied, or null to detect "
+                    "in that view; e.g. [[250, 60, 390, 440], null] for two images",
+        examples=[""])] = None,
     mesh: Annotated[Literal["glb", "none"], Query(
         description="glb: include the mesh as base64 GLB; none: parameters only")] = "glb",
     refine: Annotated[Literal["keypoints", "none"] | None, Query(
