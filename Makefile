@@ -13,6 +13,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@# The browser tests drive Debian's chromium (Playwright's own download needs the internet).
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing chromium for the browser tests (apt-get install -y chromium)"; \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y chromium >/dev/null 2>&1 || \
+	    { apt-get update >/dev/null 2>&1 && DEBIAN_FRONTEND=noninteractive apt-get install -y chromium >/dev/null 2>&1; }; } || \
+	  echo "!!! could not install chromium: the browser tests (tests/browser) will be SKIPPED !!!"; \
+	else \
+	  echo "!!! no chromium and not root (or no apt-get): the browser tests (tests/browser) will be SKIPPED; install chromium (Debian: apt-get install -y chromium) !!!"; \
+	fi
 	@touch $(STAMP)
 
 test: $(STAMP)
