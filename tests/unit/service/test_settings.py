@@ -1,4 +1,4 @@
-"""Settings: UHMR_ environment, validation, and the README table kept complete."""
+"""Settings: UHMR_ environment, validation, and docs/service.md's settings table kept complete."""
 
 from pathlib import Path
 
@@ -7,7 +7,7 @@ from pydantic import ValidationError
 
 from service.settings import Settings
 
-README = Path(__file__).resolve().parents[3] / "README.md"
+SERVICE_DOC = Path(__file__).resolve().parents[3] / "docs" / "service.md"
 
 
 def test_environment_with_prefix(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -27,9 +27,9 @@ def test_inconsistent_settings_are_refused(tmp_path: Path) -> None:
         Settings(max_views=0)
 
 
-def test_every_setting_is_in_the_readme_service_section() -> None:
-    text = README.read_text()
-    section = text.split("## Service", 1)[1].split("\n## ", 1)[0]
+def test_every_setting_is_in_the_service_doc_settings_section() -> None:
+    text = SERVICE_DOC.read_text()
+    section = text.split("\n## Settings\n", 1)[1].split("\n## ", 1)[0]
     for name in Settings.model_fields:
         assert f"| `UHMR_{name.upper()}` |" in section, name
 
