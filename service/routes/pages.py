@@ -7,6 +7,7 @@ on a machine with no internet. The pages need no API key; the calls they make do
 """
 
 import json
+import logging
 from functools import cache
 from pathlib import Path
 
@@ -15,7 +16,10 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from service.errors import ServiceError
 from service.state import get_state
+
+logger = logging.getLogger("service")
 
 STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
 VENDOR = "/static/vendor"
@@ -29,8 +33,15 @@ router = APIRouter(include_in_schema=False)
 
 
 def static_files() -> StaticFiles:
-    """The app's ``/static`` mount (``service/static``)."""
-    return StaticFiles(directory=STATIC_DIR)
+    """The app's ``/static`` mount (``service/static``).
+
+    An install without the folder (a wheel built without it as package data) still serves
+    the API: the pages then answer 404 and the log says why.
+    """
+    if not (STATIC_DIR / "index.html").is_file():
+        logger.warning("%s is missing from this install: /, /docs and /redoc cannot load their "
+                       "scripts (install the package with its service/static files)", STATIC_DIR)
+    return StaticFiles(directory=STATIC_DIR, check_dir=False)
 
 
 def _root(request: Request) -> str:
@@ -44,7 +55,12 @@ def _openapi_url(request: Request) -> str:
 
 @cache
 def _index_template() -> str:
-    text = (STATIC_DIR / "index.html").read_text(encoding="utf-8")
+    path = STATIC_DIR / "index.html"
+    if not path.is_file():
+        raise ServiceError(404, "viewer_not_installed",
+                           f"the viewer's files are not installed ({path} is missing); the API "
+                           "works, see /openapi.json")
+    text = path.read_text(encoding="utf-8")
     if CONFIG_MARKER not in text:
         raise RuntimeError(f"service/static/index.html lost its {CONFIG_MARKER!r} marker")
     return text

@@ -70,6 +70,7 @@ def test_three_views_give_a_body_three_frusta_and_overlays(
 
     assert state["frusta"] == 3
     assert state["result"]["views"] == 3 and state["result"]["vertices"] > 0
+    assert state["result"]["normals"]  # the GLB carries vertex normals
     boxes = p.evaluate("[...document.querySelectorAll('#overlays figcaption')]"
                        ".map(f => f.textContent)")
     assert boxes[0].startswith("view 0: box given") and len(boxes) == 3
@@ -87,6 +88,24 @@ def test_three_views_give_a_body_three_frusta_and_overlays(
         });
     }""")
     assert all(0.01 < f < 0.9 for f in changed), changed
+
+    # HOG gives no keypoints; a view that has them gets them drawn (BlazePose's 33, orange).
+    keypoints = p.evaluate("""async () => {
+        const { drawOverlay } = await import('./static/js/overlay.js');
+        const c = document.createElement('canvas');
+        const photo = document.createElement('canvas');
+        photo.width = photo.height = 100;
+        const pts = Array.from({ length: 33 }, (_, i) => [10 + (i % 6) * 15, 5 + i * 2.7]);
+        const view = { image_size: [100, 100], box: [5, 5, 95, 95], keypoints_2d: null,
+            detected_keypoints: { points: pts, visibility: pts.map(() => 0.9) } };
+        const drawn = drawOverlay(c, photo, view, null, { mesh: false, joints: false,
+            keypoints: true, css: '#fff' });
+        const d = c.getContext('2d').getImageData(0, 0, 100, 100).data;
+        let orange = 0;
+        for (let k = 0; k < d.length; k += 4) if (d[k] > 200 && d[k + 2] < 80) orange++;
+        return { drawn: drawn.keypoints, orange };
+    }""")
+    assert keypoints["drawn"] == 33 and keypoints["orange"] > 100, keypoints
 
     # The WebGL canvas is not blank: the body and frusta cover part of it, in several colours.
     shot = np.asarray(Image.open(io.BytesIO(p.locator("#scene").screenshot())).convert("RGB"))

@@ -265,7 +265,8 @@ async function showResult(body, elapsedMs) {
   });
   setDownloads(body);
   viewer.result = { views: body.views.length, timing: body.timing, batch: body.batch,
-    refinement: body.refinement || null, vertices: mesh ? mesh.positions.length / 3 : 0 };
+    refinement: body.refinement || null, vertices: mesh ? mesh.positions.length / 3 : 0,
+    normals: Boolean(mesh && mesh.normals) };
   setStatus("done");
   renderViews();
   $("result").scrollIntoView({ behavior: "instant", block: "start" });
