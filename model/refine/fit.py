@@ -3,9 +3,10 @@
 Frames (those of `model.inference.predictor`): the body is SMPL's, posed with
 ``global_orient = I``; view v sees a body point X at ``X_cam = R_v (X - J0) + J0 + t_v``
 (OpenCV axes: x right, y down, z forwards; J0 SMPL's root joint, which depends on the betas)
-through a pinhole camera ``x = f X_cam_xy / X_cam_z + c`` in full-image pixels (the
-Predictor's full-image camera of CLIFF: focal ``5000/256 * max(W, H)``, principal point at
-the image centre).
+through a pinhole camera ``x = f X_cam_xy / X_cam_z + c`` in full-image pixels, f and c
+given per view (the Predictor's full-image camera: translation from CLIFF's
+``cam_crop_to_full`` for that focal; `bench/results/refinement.md` measures CLIFF's
+``5000/256 * max(W, H)`` against the image diagonal as the focal, which fits better).
 
 Objective of one request, over the betas, the 23 local body rotations and each fitted view's
 rotation and translation (parametrised as in `model.refine.residuals`), starting from the
