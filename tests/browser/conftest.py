@@ -44,9 +44,13 @@ def find_chromium() -> str | None:
     return None
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Any]:
-    """A headless chromium with software WebGL; skips loudly when it cannot start."""
+    """A headless chromium with software WebGL; skips loudly when it cannot start.
+
+    Package scope: Playwright's sync API runs an event loop in this thread while it is open,
+    and the tests after this package call `asyncio.run`, which refuses to start inside one.
+    """
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
