@@ -181,3 +181,18 @@ def test_rejects_mismatched_keypoints(refiner: KeypointRefiner, body: SMPL) -> N
     scene = make_scene(refiner, body, num_views=2, seed=10)
     with pytest.raises(ValueError, match="keypoints_2d"):
         refiner.refine(**scene.inputs(keypoints_2d=scene.keypoints_2d[:, :, :16]))
+
+
+def test_box_size_and_dtype(refiner: KeypointRefiner, body: SMPL) -> None:
+    scene = make_scene(refiner, body, num_views=2, seed=11)
+    default = refiner.refine(**scene.inputs())
+    kp = scene.keypoints_2d
+    extent = (kp.amax(dim=2) - kp.amin(dim=2)).amax(dim=-1)  # what box_size=None takes
+    given = refiner.refine(**scene.inputs(), box_size=extent)
+    torch.testing.assert_close(given.body_pose, default.body_pose)
+    torch.testing.assert_close(given.translation, default.translation)
+    single = refiner.refine(**{k: v.float() if v.is_floating_point() else v
+                               for k, v in scene.inputs().items()})
+    assert single.betas.dtype == torch.float32 and single.num_keypoints.dtype == torch.int64
+    torch.testing.assert_close(single.body_pose, default.body_pose.float(), rtol=0.0,
+                               atol=1e-4)
