@@ -112,18 +112,28 @@ def _request_reason(views: Sequence[ViewRefinement]) -> str:
     return "not_improved"
 
 
-def refine_in_place(stage: KeypointStage | None, requests: Sequence[PreparedRequest],
-                betas: torch.Tensor,
-            pose: torch.Tensor, rot: torch.Tensor, cam: torch.Tensor, centers: torch.Tensor,
-            sizes: torch.Tensor, image_size: torch.Tensor, focal: torch.Tensor,
-            view_mask: torch.Tensor) -> list[tuple[RefinementReport, NetworkEstimate] | None]:
-    """Refine the requests that asked for it, in place; their reports and the network's own
-    estimates (None for the others). Float64 CPU tensors as in `run`."""
+def refine_in_place(
+    stage: KeypointStage | None, requests: Sequence[PreparedRequest], betas: torch.Tensor,
+    pose: torch.Tensor, rot: torch.Tensor, cam: torch.Tensor, centers: torch.Tensor,
+    sizes: torch.Tensor, image_size: torch.Tensor, focal: torch.Tensor, view_mask: torch.Tensor,
+) -> list[tuple[RefinementReport, NetworkEstimate] | None]:
+    """Refine the requests that asked for it, in place (betas (B, 10), pose (B, 23, 3, 3),
+    rot (B, V, 3, 3), cam (B, V, 3) weak-perspective; float64 CPU as in `Predictor.run`).
+
+    Returns per request its report and the network's own estimate (its full-image
+    translation with the Predictor's focal `focal`), or None where refinement was not asked.
+    """
     wanted = [i for i, r in enumerate(requests) if r.refine]
     results: list[tuple[RefinementReport, NetworkEstimate] | None] = [None] * len(requests)
     if not wanted:
         return results
     full_t = cam_crop_to_full(cam, centers, sizes, image_size, focal)  # (B, V, 3)
+    # The fit runs through a camera of ordinary field of view (focal = the image diagonal):
+    # CLIFF's focal is 13-33x longer than the renders' cameras and flattens the body, which
+    # pushes perspective into the pose (4 views, gt keypoints: 41.5 mm against 33.6 mm,
+    # bench/results/refinement.md). The result goes back through the crop camera.
+    fit_focal = image_size.norm(dim=-1)  # (B, V)
+    fit_t = cam_crop_to_full(cam, centers, sizes, image_size, fit_focal)  # (B, V, 3)
     networks = []
     for i in wanted:
         n = requests[i].num_views
@@ -135,12 +145,12 @@ def refine_in_place(stage: KeypointStage | None, requests: Sequence[PreparedRequ
         return results
     idx = torch.tensor(wanted)
     out, reports = stage.refine(
-        [requests[i] for i in wanted], betas[idx], pose[idx], rot[idx], full_t[idx],
-        focal[idx], image_size[idx], sizes[idx], view_mask[idx])
+        [requests[i] for i in wanted], betas[idx], pose[idx], rot[idx], fit_t[idx],
+        fit_focal[idx], image_size[idx], sizes[idx], view_mask[idx])
     for n, i in enumerate(wanted):
         results[i] = (reports[n], networks[n])
         if reports[n].applied:
             betas[i], pose[i], rot[i] = out.betas[n], out.body_pose[n], out.global_orient[n]
             cam[i] = cam_full_to_crop(out.translation[n], centers[i], sizes[i],
-                                      image_size[i], focal[i])
+                                      image_size[i], fit_focal[i])
     return results
