@@ -1,7 +1,10 @@
 """UHMR_CORS_ORIGINS: off by default; listed origins get CORS headers, preflight included."""
 
+import asyncio
+from typing import Any
+
+import httpx
 import pytest
-from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.settings import Settings
@@ -11,9 +14,33 @@ PREFLIGHT = {"Origin": ORIGIN, "Access-Control-Request-Method": "POST",
              "Access-Control-Request-Headers": "authorization"}
 
 
-def _client(**settings: object) -> TestClient:
-    # No `with`: the lifespan (model loading) does not run; the middleware stack does.
-    return TestClient(create_app(Settings(warmup=False, **settings)))  # type: ignore[arg-type]
+class _Client:
+    """Requests straight into the ASGI app: the middleware stack runs, the lifespan (model
+    loading) does not."""
+
+    def __init__(self, **settings: object) -> None:
+        self.app = create_app(Settings(warmup=False, **settings))  # type: ignore[arg-type]
+
+    def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        async def go() -> httpx.Response:
+            transport = httpx.ASGITransport(app=self.app)
+            async with httpx.AsyncClient(transport=transport, base_url="http://test") as c:
+                return await c.request(method, path, **kwargs)
+
+        return asyncio.run(go())
+
+    def get(self, path: str, **kwargs: Any) -> httpx.Response:
+        return self.request("GET", path, **kwargs)
+
+    def post(self, path: str, **kwargs: Any) -> httpx.Response:
+        return self.request("POST", path, **kwargs)
+
+    def options(self, path: str, **kwargs: Any) -> httpx.Response:
+        return self.request("OPTIONS", path, **kwargs)
+
+
+def _client(**settings: object) -> _Client:
+    return _Client(**settings)
 
 
 def test_the_setting_splits_a_comma_separated_list(monkeypatch: pytest.MonkeyPatch) -> None:
