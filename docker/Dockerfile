@@ -5,7 +5,7 @@
 #   docker build -f docker/Dockerfile -t uhmr-service:cuda \
 #     --build-arg TORCH_INDEX_URL=https://download.pytorch.org/whl/cu128 \
 #     --build-arg TORCH_VERSION=2.13.0+cu128 .
-# See the README's "Deployment" section for run commands, mounts and compose profiles.
+# See docs/deployment.md for run commands, mounts and compose profiles.
 
 # Any Debian-based Python 3.11 image with python/pip on PATH.
 ARG PYTHON_IMAGE=python:3.11-slim-bookworm

@@ -3,7 +3,7 @@
 # no container registry is reachable. Sourced by docker/verify.sh; the Dockerfile knows nothing
 # of it (verify.sh passes the stand-in's name through the PYTHON_IMAGE build argument).
 #
-# Quirks of this kind of host (see the README's Deployment section):
+# Quirks of this kind of host (see docs/deployment.md):
 #   - crun refuses a hybrid cgroup v1/v2 layout, so the runtime is runc;
 #   - without CAP_SYS_RESOURCE podman's default rlimits (nofile 1048576) cannot be set, so the
 #     defaults are capped at the host's hard limits.

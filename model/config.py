@@ -224,7 +224,7 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class RealDataConfig:
-    """Human3.6M, MPI-INF-3DHP or TotalCapture in the official record format (README)."""
+    """Human3.6M, MPI-INF-3DHP or TotalCapture in the official record format (docs/data.md)."""
 
     name: str = "h36m"  # h36m | mpii3d | totalcapture
     root: str = "data/mocap"  # holds <source>/annot/*.pkl and <source>/images.zip or images/

@@ -13,7 +13,7 @@ MIB = 1024 * 1024
 
 
 class Settings(BaseSettings):
-    """Every knob of the service; the README's "Service" section lists them with defaults."""
+    """Every knob of the service; docs/service.md ("Settings") lists them with defaults."""
 
     model_config = SettingsConfigDict(env_prefix="UHMR_", extra="ignore", frozen=True)
 

@@ -3,7 +3,7 @@
     ANNY_CACHE_DIR=/somewhere/outside/the/repo python -m model.body.build_default
 
 Needs the `assets` extra (`anny==0.6.2`; warp-lang is not needed). The run time never imports
-anny. Steps (see the README's "Body model" section for the measured figures):
+anny. Steps (see docs/body_model.md for the measured figures):
 
 1. Sample adult phenotypes (gender, age, muscle, weight, height, proportions) with a seeded
    generator; anny's one-component topology ``anny-noeyes-notongue`` (13,348 vertices).
