@@ -1,4 +1,4 @@
-"""Resident memory of the service after warm-up and after N mixed requests (docs/service.md, "Memory").
+"""Resident memory of the service after warm-up and after N mixed requests (docs/service.md).
 
 Starts the service (its own process, default settings, the demo checkpoint, HOG on) and sends
 `--requests` requests from `--clients` concurrent clients: 1-8 views of synthetic people,

@@ -1,7 +1,7 @@
 """Human3.6M, MPI-INF-3DHP and TotalCapture in the official multi-view record format.
 
 One dataset class (`MultiViewRecordDataset`) reads all three; each module only holds a
-`DatasetSpec` (file names, grouping keys, camera map, subsampling). See docs/data.md, "Real datasets".
+`DatasetSpec` (file names, grouping keys, camera map, subsampling). See docs/data.md.
 """
 
 import argparse

@@ -37,7 +37,7 @@ def load_records(path: Path) -> list[Record]:
     Only open pickles you trust: unpickling can run code.
     """
     if not path.is_file():
-        raise DatasetError(f"annotation file {path} not found; see docs/data.md, "Real datasets"")
+        raise DatasetError(f"annotation file {path} not found; see docs/data.md, 'Real datasets'")
     with path.open("rb") as f:
         records = pickle.load(f, encoding="latin1")  # latin1 reads Python 2 numpy pickles too
     if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
