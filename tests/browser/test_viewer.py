@@ -114,6 +114,11 @@ def test_three_views_give_a_body_three_frusta_and_overlays(
     assert shot.reshape(-1, 3).std(axis=0).mean() > 5
     assert len(np.unique(shot.reshape(-1, 3)[off_clear.reshape(-1)], axis=0)) > 50
 
+    # The cameras at their estimated distance: the same three frusta, redrawn.
+    p.check("#true-distance")
+    p.wait_for_function("window.__uhmrViewer.trueDistance === true")
+    assert p.evaluate("window.__uhmrViewer.frusta") == 3
+
     # Timing, batch and both downloads are there.
     stats = p.locator("#stats").inner_text()
     assert "inference" in stats and "batch" in stats

@@ -372,6 +372,8 @@ function init() {
       const mesh = parseGlb(base64ToArrayBuffer(lastResult.mesh_glb_base64));
       scene.show(mesh, lastResult.views, lastBitmaps,
         lastResult.views.map((_, i) => new Color(color(i))), $("true-distance").checked);
+      viewer.frusta = scene.frusta.length;
+      viewer.trueDistance = $("true-distance").checked;
     }
   });
   renderViews();

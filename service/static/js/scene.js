@@ -81,24 +81,31 @@ export class BodyScene {
     body.name = "body";
     this.content.add(body);
     const centre = geometry.boundingSphere.center.clone();
-    const radius = Math.max(geometry.boundingSphere.radius, 0.1);
-    let reach = radius;
     views.forEach((view, i) => {
       const frustum = makeFrustum(view, bitmaps[i], colors[i], centre, trueDistance);
       frustum.name = `view_${i}`;
       this.content.add(frustum);
       this.frusta.push(frustum);
-      reach = Math.max(reach, frustum.userData.apex.distanceTo(centre));
     });
     const box = new THREE.Box3().setFromObject(body);
     this.grid.position.y = box.min.y;
-    // Look from the front, above, far enough to see every frustum.
+    this.frame(new THREE.Box3().setFromObject(this.content).getBoundingSphere(
+      new THREE.Sphere()));
+  }
+
+  /** Look at the centre of `sphere` from the front and above, far enough to see all of it. */
+  frame(sphere) {
+    const target = sphere.center;
+    const r = Math.max(sphere.radius, 0.2);
+    const vfov = THREE.MathUtils.degToRad(this.camera.fov);
+    const hfov = 2 * Math.atan(Math.tan(vfov / 2) * this.camera.aspect);
+    const distance = 0.95 * r / Math.sin(Math.min(vfov, hfov) / 2);
     const dir = new THREE.Vector3(0.6, 0.45, 1.0).normalize();
-    this.camera.near = Math.max(reach / 1000, 0.005);
-    this.camera.far = reach * 20;
-    this.camera.position.copy(centre).addScaledVector(dir, reach * 2.2);
+    this.camera.near = Math.max(distance / 1000, 0.005);
+    this.camera.far = distance * 10;
+    this.camera.position.copy(target).addScaledVector(dir, distance);
     this.camera.updateProjectionMatrix();
-    this.controls.target.copy(centre);
+    this.controls.target.copy(target);
     this.controls.update();
     this.render();
   }
