@@ -23,7 +23,8 @@ CLEAR_RGB = (0x1D, 0x23, 0x30)  # the scene's clear colour (scene.js)
 
 @pytest.fixture(scope="module")
 def keyed_server(tiny_body: Path) -> Iterator[str]:
-    with live_server(create_app(tiny_settings(tiny_body, api_keys=(API_KEY,)))) as url:
+    settings = tiny_settings(tiny_body, api_keys=(API_KEY,), max_views=2)
+    with live_server(create_app(settings)) as url:
         yield url
 
 
@@ -163,6 +164,28 @@ def test_with_keys_the_page_asks_for_one_and_uses_it(
     assert state["frusta"] == 1
     _loopback_only(log)
     assert all("401" in e for e in log.errors), log.errors
+
+
+def test_dropped_files_beyond_max_views_are_left_out_with_a_notice(
+        keyed_server: str, page: tuple[Any, PageLog]) -> None:
+    p, log = page
+    p.goto(keyed_server + "/")  # UHMR_MAX_VIEWS=2 there
+    p.evaluate("""async () => {
+        const transfer = new DataTransfer();
+        for (let i = 0; i < 3; i++) {
+            const c = document.createElement('canvas');
+            c.width = 80; c.height = 120;
+            c.getContext('2d').fillRect(0, 0, 40, 60);
+            const blob = await new Promise((ok) => c.toBlob(ok, 'image/png'));
+            transfer.items.add(new File([blob], `dropped${i}.png`, { type: 'image/png' }));
+        }
+        document.getElementById('drop').dispatchEvent(
+            new DragEvent('drop', { dataTransfer: transfer, bubbles: true, cancelable: true }));
+    }""")
+    p.wait_for_function("window.__uhmrViewer.views === 2", timeout=10_000)
+    assert "at most 2 views" in p.locator("#notice").inner_text()
+    assert p.locator("#count").inner_text() == "2 / 2 views"
+    assert log.errors == []
 
 
 def test_phone_width(server: str, browser: Any) -> None:
