@@ -9,9 +9,12 @@ crop are missing too. The noise and dropout of a sample are drawn once for all i
 (seeded by the sample index), so the n-view input contains the (n-1)-view one.
 
 Metrics are `uhmr eval`'s (`model.evaluation.metrics.MetricAccumulator`: MPJPE and PA-MPJPE
-on H36M-17 in each view's camera frame) and the median root-orientation error. The camera is
-the Predictor's full-image camera of CLIFF (focal 5000/256 * max(W, H), principal point at
-the image centre, translation from `cam_crop_to_full`); the true focal is not used.
+on H36M-17 in each view's camera frame) and the median root-orientation error. The camera
+(`model.evaluation.refinement.full_image_camera`, ``--focal``): CLIFF's full-image focal
+(5000/256 * max(W, H)), the image diagonal (what the Predictor and `uhmr eval --refine` fit
+through) or, as a diagnostic, the rendering camera's; principal point at the image centre,
+translation from `cam_crop_to_full`. The keypoints, their draws and the root error are
+`model.evaluation.refinement`'s, so `uhmr eval --refine gt` gives the diagonal rows.
 
 Timing: refinements of single requests (batch 1) of ``--timing-views`` views, median and
 90th percentile over ``--timing-requests`` requests, and the iterations trade-off.
@@ -42,48 +45,39 @@ from bench.machine import cpu_name  # noqa: E402
 from model.data.collate import MultiViewBatch, collate_multiview  # noqa: E402
 from model.evaluation.evaluate import eval_plans  # noqa: E402
 from model.evaluation.metrics import MetricAccumulator  # noqa: E402
-from model.geometry.camera import cam_crop_to_full, full_image_focal  # noqa: E402
-from model.geometry.rotation import matrix_to_axis_angle  # noqa: E402
+from model.evaluation.refinement import (  # noqa: E402
+    FocalKind,
+    crop_boxes,
+    full_image_camera,
+    gt_keypoints,
+    keypoint_draws,
+    root_error_vectors_deg,
+)
 from model.losses import pose_views  # noqa: E402
 from model.refine import KeypointRefiner, RefineConfig  # noqa: E402
 from model.training.builders import build_body, load_model, open_dataset  # noqa: E402
 from model.training.sampling import load_views, view_counts_of  # noqa: E402
 
 logger = logging.getLogger("bench.refine")
-CROP_PX = 256.0
 
 
 def full_image_inputs(batch: MultiViewBatch, out: Any, noise_px: float, dropout: float,
-                      noise: torch.Tensor, drop: torch.Tensor, focal_kind: str = "cliff",
+                      noise: torch.Tensor, drop: torch.Tensor, focal_kind: FocalKind = "cliff",
                       true_k: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The refiner's inputs of a batch: the network's full-image cameras and noisy gt points.
 
-    `noise` (B, V, 17, 2) standard normal and `drop` (B, V, 17) uniform draws of its views;
-    `focal_kind` "cliff" (the Predictor's 5000/256 * max(W, H)) or "diagonal" (the image
-    diagonal, sqrt(W^2 + H^2), CLIFF's own guess) or "true" (a diagnostic: the rendering
-    camera's K (B, V, 3, 3), `true_k`, which an uncalibrated request does not have).
+    `noise` (B, V, 17, 2) standard normal and `drop` (B, V, 17) uniform draws of its views
+    (`model.evaluation.refinement.keypoint_draws`); `focal_kind` as
+    `model.evaluation.refinement.full_image_camera` ("true": the rendering camera's K
+    (B, V, 3, 3), `true_k`, which an uncalibrated request does not have).
     """
-    center = 0.5 * (batch.boxes[..., :2] + batch.boxes[..., 2:])  # (B, V, 2) crop box centre
-    size = (batch.boxes[..., 2] - batch.boxes[..., 0]).clamp_min(1.0)  # (B, V)
-    image_size = batch.image_size
-    principal = image_size / 2.0
-    if focal_kind == "cliff":
-        focal = full_image_focal(image_size)
-    elif focal_kind == "diagonal":
-        focal = image_size.square().sum(dim=-1).sqrt()
-    else:
-        assert true_k is not None
-        focal, principal = true_k[..., 0, 0], true_k[..., :2, 2]
-    # CLIFF eq. 1 about the principal point (it reads the principal point as image_size / 2)
-    transl = cam_crop_to_full(out.cam, center, size, 2.0 * principal, focal)
-    # normalised crop coordinates (px / crop - 0.5) -> full-image pixels
-    kp = center[:, :, None] + size[..., None, None] * batch.gt_joints2d
-    kp = kp + noise * (noise_px * size / CROP_PX)[..., None, None]
-    conf = batch.joints_vis * (drop >= dropout) * batch.view_mask[..., None]
+    camera = full_image_camera(out.cam, batch, focal_kind, true_k)
+    kp, conf = gt_keypoints(batch, noise, drop, noise_px, dropout)
+    _, size = crop_boxes(batch)
     return {"betas": out.betas, "body_pose": out.body_pose, "global_orient": out.global_orient,
-            "translation": transl, "focal": focal, "principal_point": principal,
-            "view_mask": batch.view_mask, "keypoints_2d": kp, "confidence": conf.float(),
-            "box_size": size}
+            "translation": camera.translation, "focal": camera.focal,
+            "principal_point": camera.principal_point, "view_mask": batch.view_mask,
+            "keypoints_2d": kp, "confidence": conf, "box_size": size}
 
 
 def collate_k(k: torch.Tensor, batch: MultiViewBatch) -> torch.Tensor:
@@ -93,9 +87,7 @@ def collate_k(k: torch.Tensor, batch: MultiViewBatch) -> torch.Tensor:
 
 def root_errors_deg(pred: torch.Tensor, batch: MultiViewBatch) -> torch.Tensor:
     """Angles (N,) between predicted and true root orientations of the real views, degrees."""
-    keep = batch.view_mask & batch.has_smpl[:, None]
-    error = pred[keep] @ batch.gt_global_orient[keep].transpose(-1, -2)
-    return torch.rad2deg(matrix_to_axis_angle(error).norm(dim=-1))
+    return root_error_vectors_deg(pred, batch).norm(dim=-1)
 
 
 def evaluate(model: Any, body: Any, dataset: Any, views: list[int], refiners: dict[str, Any],
@@ -115,11 +107,7 @@ def evaluate(model: Any, body: Any, dataset: Any, views: list[int], refiners: di
         for start in range(0, len(plans), args.batch_size):
             chunk = plans[start:start + args.batch_size]
             batch = collate_multiview([load_views(dataset, p.index, p.views) for p in chunk])
-            draws = [np.random.default_rng([args.noise_seed, p.index]) for p in chunk]
-            noise = torch.stack([torch.from_numpy(r.standard_normal((counts[p.index], 17, 2)))
-                                 [list(p.views)] for r, p in zip(draws, chunk, strict=True)])
-            drop = torch.stack([torch.from_numpy(r.random((counts[p.index], 17)))
-                                [list(p.views)] for r, p in zip(draws, chunk, strict=True)])
+            noise, drop = keypoint_draws(chunk, counts, args.noise_seed)
             with torch.inference_mode():
                 out = model(batch.images, batch.view_mask)
             inputs_by_focal = {}
@@ -129,8 +117,7 @@ def evaluate(model: Any, body: Any, dataset: Any, views: list[int], refiners: di
                     true_k = collate_k(torch.stack([torch.from_numpy(dataset.reader.load(
                         p.index, list(p.views)).arrays["k"]).float() for p in chunk]), batch)
                 inputs_by_focal[focal_kind] = full_image_inputs(
-                    batch, out, args.noise_px, args.dropout, noise.float(), drop.float(),
-                    focal_kind, true_k)
+                    batch, out, args.noise_px, args.dropout, noise, drop, focal_kind, true_k)
             keep = batch.view_mask & batch.has_joints3d[:, None]
             estimates = {"network": (out.body_pose, out.betas, out.global_orient)}
             for name, (focal_kind, refiner) in refiners.items():
@@ -172,16 +159,14 @@ def timing(model: Any, dataset: Any, refiners: dict[str, Any], args: argparse.Na
     cpu_times: dict[str, list[float]] = {name: [] for name in refiners}
     for p in plans:
         batch = collate_multiview([load_views(dataset, p.index, p.views)])
-        rng = np.random.default_rng([args.noise_seed, p.index])
-        noise = torch.from_numpy(rng.standard_normal((counts[p.index], 17, 2)))[list(p.views)]
-        drop = torch.from_numpy(rng.random((counts[p.index], 17)))[list(p.views)]
+        noise, drop = keypoint_draws([p], counts, args.noise_seed)
         with torch.inference_mode():
             out = model(batch.images, batch.view_mask)
         for name, (focal_kind, refiner) in refiners.items():
             if focal_kind == "true":
                 continue
-            inputs = full_image_inputs(batch, out, args.noise_px, args.dropout,
-                                       noise[None].float(), drop[None].float(), focal_kind)
+            inputs = full_image_inputs(batch, out, args.noise_px, args.dropout, noise, drop,
+                                       focal_kind)
             start, start_cpu = time.perf_counter(), time.thread_time()
             refiner.refine(**inputs)
             cpu_times[name].append(1000.0 * (time.thread_time() - start_cpu))

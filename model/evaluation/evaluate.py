@@ -27,6 +27,7 @@ import argparse
 import json
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,9 +37,19 @@ from torch import nn
 from tqdm import tqdm
 
 from model.config import EvalConfig, from_dict, to_dict
-from model.data.collate import collate_multiview
+from model.data.collate import MultiViewBatch, collate_multiview
 from model.evaluation.metrics import MetricAccumulator
-from model.geometry.rotation import matrix_to_axis_angle
+from model.evaluation.refinement import (
+    REFINE_MODES,
+    REFINED_LABELS,
+    DetectorKeypointRefiner,
+    EvalRefiner,
+    GtKeypointRefiner,
+    KeypointNoise,
+    RefinedBatch,
+    refine_settings,
+    root_error_vectors_deg,
+)
 from model.losses import pose_views
 from model.training.sampling import MultiViewDataset, ViewPlan, load_views, view_counts_of
 
@@ -65,6 +76,51 @@ def eval_plans(view_counts: Sequence[int], n: int, seed: int) -> list[ViewPlan]:
     return plans
 
 
+def _root_errors(errors: torch.Tensor, prefix: str = "") -> dict[str, float]:
+    """Median angle and per-axis sizes of (N, 3) error rotation vectors, degrees."""
+    if not errors.numel():
+        return {}
+    out = {f"{prefix}root_error_deg_median": float(errors.norm(dim=-1).median())}
+    for axis, name in enumerate("xyz"):
+        out[f"{prefix}root_error_{name}_deg_median"] = float(errors[:, axis].abs().median())
+    return out
+
+
+@dataclass
+class _RefinedRows:
+    """What the refined estimates of one view count gather, batch by batch."""
+
+    acc: MetricAccumulator
+    root_deg: list[torch.Tensor] = field(default_factory=list)
+    has_keypoints: list[torch.Tensor] = field(default_factory=list)
+    applied: list[torch.Tensor] = field(default_factory=list)
+    body_applied: list[torch.Tensor] = field(default_factory=list)
+    before: list[torch.Tensor] = field(default_factory=list)
+    after: list[torch.Tensor] = field(default_factory=list)
+    time_ms: float = 0.0
+
+    def add(self, ref: RefinedBatch, batch: MultiViewBatch) -> None:
+        mask = batch.view_mask.cpu()
+        self.root_deg.append(root_error_vectors_deg(ref.global_orient, batch))
+        self.has_keypoints.append(ref.has_keypoints.cpu()[mask].float())
+        self.applied.append(ref.view_applied.cpu()[mask].float())
+        self.body_applied.append(ref.body_applied.cpu().float())
+        self.before.append(ref.error_before_px.cpu()[mask].float())
+        self.after.append(ref.error_after_px.cpu()[mask].float())
+        self.time_ms += ref.time_ms
+
+    def summary(self, samples: int) -> dict[str, float]:
+        out = {f"refined_{k}": v for k, v in self.acc.summary().items()}
+        out |= _root_errors(torch.cat(self.root_deg), "refined_")
+        out["keypoint_views"] = 100.0 * float(torch.cat(self.has_keypoints).mean())
+        out["refined_views"] = 100.0 * float(torch.cat(self.applied).mean())
+        out["refined_requests"] = 100.0 * float(torch.cat(self.body_applied).mean())
+        out["reproj_before_px"] = float(torch.cat(self.before).nanmedian())
+        out["reproj_after_px"] = float(torch.cat(self.after).nanmedian())
+        out["refine_ms_per_request"] = self.time_ms / max(samples, 1)
+        return out
+
+
 @torch.inference_mode()
 def evaluate_views(
     model: nn.Module,
@@ -76,6 +132,7 @@ def evaluate_views(
     progress: bool = True,
     desc: str = "eval",
     oracle: str = "",
+    refiner: EvalRefiner | None = None,
 ) -> dict[int, dict[str, float]]:
     """Metrics per view count.
 
@@ -91,6 +148,9 @@ def evaluate_views(
         oracle: "" (the prediction), "root" (ground-truth root orientation per view) or
             "body" (ground-truth body pose and betas); samples without SMPL ground truth keep
             the prediction.
+        refiner: also refine every batch's estimate to 2D keypoints and score the result
+            (`model.evaluation.refinement`: `GtKeypointRefiner`, `DetectorKeypointRefiner`);
+            not with an oracle.
 
     Returns:
         ``{n: {"mpjpe_mm", "pa_mpjpe_mm", "pck", "auc", "instances", "samples"}}`` for every
@@ -98,10 +158,17 @@ def evaluate_views(
         angle between each view's predicted and true root orientation) and
         ``root_error_{x,y,z}_deg_median`` (the median size of that error rotation's component
         about the camera's x (right), y (down) and z (optical) axis) where samples have SMPL
-        ground truth.
+        ground truth. With a refiner, the refined estimate's metrics under the same names
+        prefixed ``refined_``, and ``keypoint_views`` (% of views with keypoints: for the
+        detector, where it found a person), ``refined_views`` (% of views whose camera was
+        refined), ``refined_requests`` (% of samples whose estimate changed),
+        ``reproj_before_px`` / ``reproj_after_px`` (median reprojection error of the
+        keypoints, full-image px) and ``refine_ms_per_request`` (batched wall time).
     """
     if oracle and oracle not in ORACLES:
         raise EvaluationError(f"oracle must be one of {ORACLES}, got {oracle!r}")
+    if oracle and refiner is not None:
+        raise EvaluationError("an oracle and refinement do not combine: choose one")
     counts = view_counts_of(dataset)
     if config.max_samples:
         counts = counts[: config.max_samples]
@@ -114,10 +181,14 @@ def evaluate_views(
     was_training = model.training
     model.eval()
     results: dict[int, dict[str, float]] = {}
+
+    def accumulator() -> MetricAccumulator:
+        return MetricAccumulator(config.pck_threshold_mm, config.auc_max_mm, config.auc_step_mm)
+
     with tqdm(total=total, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
         for n, plans in jobs.items():
-            acc = MetricAccumulator(config.pck_threshold_mm, config.auc_max_mm,
-                                    config.auc_step_mm)
+            acc = accumulator()
+            refined = _RefinedRows(accumulator()) if refiner is not None else None
             root_deg: list[torch.Tensor] = []
             for start in range(0, len(plans), bs):
                 chunk = plans[start:start + bs]
@@ -136,19 +207,25 @@ def evaluate_views(
                 keep = batch.view_mask & batch.has_joints3d[:, None]  # (B, V)
                 acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
                            batch.joints_vis[keep])
-                scored = batch.view_mask & has[:, None]  # (B, V) views with a true root
-                # the error rotation in the camera frame, pred = E @ gt, as a rotation vector
-                error = out.global_orient[scored] @ batch.gt_global_orient[scored].transpose(-1, -2)
-                root_deg.append(torch.rad2deg(matrix_to_axis_angle(error)))  # (N, 3)
+                # the prediction's, whatever the oracle
+                root_deg.append(root_error_vectors_deg(out.global_orient, batch))
+                if refiner is not None and refined is not None:
+                    ref = refiner(chunk, counts, batch, out)
+                    joints = pose_views(body, ref.body_pose.to(device), ref.betas.to(device),
+                                        ref.global_orient.to(device), out.cam_t,
+                                        batch.view_mask)
+                    refined.acc.update(joints.joints3d[keep], batch.gt_joints3d[keep],
+                                       batch.joints_vis[keep])
+                    refined.add(ref, batch)
                 bar.update(1)
             results[n] = {**acc.summary(), "samples": float(len(plans))}
-            errors = torch.cat(root_deg)  # (N, 3) degrees
-            if errors.numel():  # the prediction's, whatever the oracle
-                results[n]["root_error_deg_median"] = float(errors.norm(dim=-1).median())
-                for axis, name in enumerate("xyz"):
-                    results[n][f"root_error_{name}_deg_median"] = float(
-                        errors[:, axis].abs().median())
-            bar.set_postfix(views=n, mpjpe=f"{results[n]['mpjpe_mm']:.1f}")
+            results[n] |= _root_errors(torch.cat(root_deg))
+            if refined is not None:
+                results[n] |= refined.summary(len(plans))
+            postfix = {"views": n, "mpjpe": f"{results[n]['mpjpe_mm']:.1f}"}
+            if refined is not None:
+                postfix["refined"] = f"{results[n]['refined_mpjpe_mm']:.1f}"
+            bar.set_postfix(postfix)
     model.train(was_training)
     return results
 
@@ -177,6 +254,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--title", default="", help="heading of the report and the plot")
     parser.add_argument("--oracle", choices=ORACLES, default="",
                         help="diagnostic: substitute the ground-truth root orientation or body")
+    parser.add_argument("--refine", choices=REFINE_MODES, default="none",
+                        help="also refine the estimate to 2D keypoints and report both: gt = "
+                             "the projected true joints with --keypoint-noise and "
+                             "--keypoint-dropout, detector = BlazePose on each view's crop")
+    parser.add_argument("--keypoint-noise", type=float, default=KeypointNoise.noise_px,
+                        metavar="PX", help="--refine gt: Gaussian sigma, px at a 256 px crop")
+    parser.add_argument("--keypoint-dropout", type=float, default=KeypointNoise.dropout,
+                        metavar="P", help="--refine gt: probability that a joint is missing")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -213,6 +298,16 @@ def _run(args: argparse.Namespace) -> int:
     model, meta = load_model(args.checkpoint, args.official, args.official_config)
     model.to(device)
     body = build_body(args.body_model).to(device)
+    if args.refine != "none" and args.oracle:
+        raise EvaluationError("--refine and --oracle do not combine: choose one")
+    if not 0.0 <= args.keypoint_dropout <= 1.0 or args.keypoint_noise < 0.0:
+        raise EvaluationError("--keypoint-noise must be >= 0 and --keypoint-dropout in [0, 1]")
+    noise = KeypointNoise(args.keypoint_noise, args.keypoint_dropout)
+    detector = None
+    if args.refine == "detector":
+        from model.keypoints import BlazePose
+
+        detector = BlazePose()
     results: dict[str, dict[int, dict[str, float]]] = {}
     paths: dict[str, str] = {}
     for spec in args.data:
@@ -220,14 +315,21 @@ def _run(args: argparse.Namespace) -> int:
         name, path = (name, path) if sep else (Path(spec).name, spec)
         paths[name] = path
         dataset = open_dataset(path, model.config.image_size)
+        refiner: EvalRefiner | None = None
+        if args.refine == "gt":
+            refiner = GtKeypointRefiner(body, noise)
+        elif detector is not None:  # BlazePose reads the stored crops, sharper than the input
+            refiner = DetectorKeypointRefiner(body, detector, dataset, open_dataset(path))
         results[name] = evaluate_views(model, body, dataset, config.views, config,
                                        device, progress=not args.no_progress, desc=name,
-                                       oracle=args.oracle)
+                                       oracle=args.oracle, refiner=refiner)
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {
         "checkpoint": str(args.checkpoint),
         "eval_config": to_dict(config),
         "oracle": args.oracle,
+        "refine": args.refine,
+        "keypoints": refine_settings(args.refine, noise),
         "data": paths,
         "results": {k: {str(n): m for n, m in v.items()} for k, v in results.items()},
         "checkpoint_metadata": meta,
@@ -236,8 +338,9 @@ def _run(args: argparse.Namespace) -> int:
     title = args.title or f"U-HMR evaluation of {args.checkpoint.name}"
     if args.oracle:
         title += f" (diagnostic: ground-truth {args.oracle} substituted)"
-    report = markdown_report(results, title)
+    label = REFINED_LABELS.get(args.refine, "")
+    report = markdown_report(results, title, label)
     (args.out / "report.md").write_text(report)
-    plot_views(results, args.out / "views.png", title)
+    plot_views(results, args.out / "views.png", title, label)
     logger.info("wrote %s, metrics.json and views.png\n%s", args.out / "report.md", report)
     return 0
