@@ -73,12 +73,12 @@ def tiny_settings(tiny_body: Path, **overrides: object) -> Settings:
     return Settings(**(base | overrides))  # type: ignore[arg-type]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def tiny_body(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_tiny_body(tmp_path_factory.mktemp("body") / "tiny_body.npz")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def server(tiny_body: Path) -> Iterator[str]:
     """A live server on 127.0.0.1 with no API keys."""
     with live_server(create_app(tiny_settings(tiny_body))) as url:
