@@ -4,7 +4,9 @@ and its result goes back into the network's terms.
 `KeypointStage` maps each view's 33 BlazePose points (`ViewKeypoints`) to the K points the
 joint map covers (`model.keypoints.joint_map`: a vertex regressor fitted on the default body;
 for another body, such as a user's SMPL file, the points that name a joint use that joint of
-the body's own ``J_regressor``), with confidence = visibility x presence x the point's weight,
+the body's own ``J_regressor``), with confidence = visibility x presence (which decides the
+confident points) and the joint map's per-point weight (how precisely BlazePose places the
+point, which weighs them),
 and runs `model.refine.KeypointRefiner` on the requests that asked for it. The refined
 full-image cameras are turned back into each view's weak-perspective crop camera
 (`cam_full_to_crop`), so the read-out of the Predictor serves both estimates alike.
@@ -58,9 +60,9 @@ class KeypointStage:
             regressor = j_regressor[jm.smpl_joints[named]]
             weights = jm.weights[named]
         self.indices = torch.tensor(indices, dtype=torch.long)
-        self.weights = weights.to(torch.float64)
         config = RefineConfig() if iterations is None else RefineConfig(iterations=iterations)
-        self.refiner = KeypointRefiner(body, regressor, config)
+        self.refiner = KeypointRefiner(body, regressor, config,
+                                       point_weights=weights.to(torch.float64))
 
     def targets(self, requests: Sequence[PreparedRequest], v_max: int
                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,8 +77,7 @@ class KeypointStage:
                     continue
                 idx = self.indices.numpy()
                 points[i, j] = torch.from_numpy(seen.points[idx])
-                conf = torch.from_numpy(seen.visibility[idx] * seen.presence[idx])
-                confidence[i, j] = conf * self.weights
+                confidence[i, j] = torch.from_numpy(seen.visibility[idx] * seen.presence[idx])
         return points, confidence
 
     def refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,

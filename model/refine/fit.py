@@ -102,12 +102,19 @@ class KeypointRefiner:
         regressor: (K, M) vertex weights mapping the body's vertices to the K target points
             (e.g. ``body.h36m_regressor`` for H36M-17 joints).
         config: iterations, robust scale and prior weights.
+        point_weights: (K,) in (0, 1], how much each target point counts in the data term
+            (e.g. how precisely a detector places it); they weight the confident points but do
+            not decide which points are confident (that is the confidence alone). None: 1.
     """
 
     def __init__(self, body: SMPL, regressor: torch.Tensor,
-                 config: RefineConfig | None = None) -> None:
+                 config: RefineConfig | None = None,
+                 point_weights: torch.Tensor | None = None) -> None:
         self.config = config or RefineConfig()
         self.points = KeypointBody(body, regressor)
+        k = int(regressor.shape[0])
+        self.point_weights = (torch.ones(k, dtype=torch.float64) if point_weights is None
+                              else point_weights.detach().to("cpu", torch.float64).reshape(k))
         self.limit_lo, self.limit_hi = joint_limit_bounds()
         self._eye23 = torch.eye(23, dtype=torch.float64)
 
@@ -277,7 +284,7 @@ class KeypointRefiner:
             center=principal_point.to(f64) * mask[..., None],
             size=size, target=target, fit=fit.to(f64),
         )  # fmt: skip
-        weight = conf * confident * problem.fit[..., None]  # (B, V, K) data weights
+        weight = conf * confident * problem.fit[..., None] * self.point_weights  # (B, V, K)
         weight = weight / weight.sum(dim=-1, keepdim=True).clamp_min(1e-12)  # per-view mean
         # parameters that can move: the body where some view is fitted, fitted views' cameras
         free = torch.cat([fit.any(dim=1, keepdim=True).expand(b, NUM_BODY_PARAMS),

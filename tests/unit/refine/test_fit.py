@@ -196,3 +196,14 @@ def test_box_size_and_dtype(refiner: KeypointRefiner, body: SMPL) -> None:
     assert single.betas.dtype == torch.float32 and single.num_keypoints.dtype == torch.int64
     torch.testing.assert_close(single.body_pose, default.body_pose.float(), rtol=0.0,
                                atol=1e-4)
+
+
+def test_point_weights_weigh_but_do_not_decide_which_points_count(body: SMPL) -> None:
+    low = torch.full((17,), 0.1, dtype=torch.float64)  # every point below min_confidence
+    weighted = KeypointRefiner(body, body.h36m_regressor, RefineConfig(), point_weights=low)
+    scene = make_scene(weighted, body, num_views=4, seed=1)
+    out = weighted.refine(**scene.inputs())
+    assert out.num_keypoints.tolist() == [[17] * 4]  # still confident: the weights do not gate
+    assert out.reasons == ((REFINED,) * 4,)
+    end = mpjpe_mm(body, out.betas, out.body_pose, scene.betas, scene.body_pose)
+    assert end < 20.0  # uniform weights only trade the data against the priors
