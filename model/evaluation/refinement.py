@@ -14,9 +14,9 @@ estimate, and the refined body and root orientations are scored like the network
   finds the person); its points go back to full-image pixels through the crop's transform
   and become the refiner's targets exactly as in the Predictor
   (`model.inference.refinement.KeypointStage`, `refine_in_place`: the joint map,
-  confidence = visibility x presence x weight). Each view is read once per dataset (cached),
-  so nested view counts share their detections. A view where BlazePose finds nobody has no
-  keypoints and keeps the network's camera.
+  confidence = visibility x presence, point weights in the data term). Each view is read
+  once per dataset (cached), so nested view counts share their detections. A view where
+  BlazePose finds nobody has no keypoints and keeps the network's camera.
 
 The fit runs through the Predictor's camera (`full_image_camera` with the ``diagonal``
 focal: focal = the image diagonal, principal point at the image centre, translation from
