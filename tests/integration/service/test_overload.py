@@ -38,6 +38,19 @@ def _counting(monkeypatch: pytest.MonkeyPatch, predictor: Any) -> dict[str, int]
     return counts
 
 
+def _hold_preparation(monkeypatch: pytest.MonkeyPatch, predictor: Any) -> threading.Event:
+    """Hold every `prepare_files` call until the returned event is set (at most 10 s)."""
+    gate = threading.Event()
+    real_prepare = predictor.prepare_files
+
+    def held_prepare(*args: Any, **kwargs: Any) -> Any:
+        gate.wait(10)
+        return real_prepare(*args, **kwargs)
+
+    monkeypatch.setattr(predictor, "prepare_files", held_prepare)
+    return gate
+
+
 def _open_slow_request(url: str, body_len: int = 10_000) -> socket.socket:
     """A POST whose headers are sent and whose body never comes: in flight, receiving."""
     host, port = url.removeprefix("http://").split(":")
@@ -117,14 +130,7 @@ def test_an_expired_request_is_never_decoded_or_computed(
     with live_server(create_app(settings)) as url:
         state = running_apps[url].state.uhmr
         counts = _counting(monkeypatch, state.predictor)
-        gate = threading.Event()
-        real_prepare = state.predictor.prepare_files
-
-        def held_prepare(*args: Any, **kwargs: Any) -> Any:
-            gate.wait(10)  # the only preparing thread is busy past both deadlines
-            return real_prepare(*args, **kwargs)
-
-        monkeypatch.setattr(state.predictor, "prepare_files", held_prepare)
+        gate = _hold_preparation(monkeypatch, state.predictor)  # busy past both deadlines
 
         async def burst() -> list[tuple[httpx.Response, float]]:
             async with httpx.AsyncClient(base_url=url, timeout=30) as c:
@@ -156,14 +162,7 @@ def test_a_disconnected_clients_request_is_cancelled(
     with live_server(create_app(settings)) as url:
         state = running_apps[url].state.uhmr
         counts = _counting(monkeypatch, state.predictor)
-        gate = threading.Event()
-        real_prepare = state.predictor.prepare_files
-
-        def held_prepare(*args: Any, **kwargs: Any) -> Any:
-            gate.wait(10)
-            return real_prepare(*args, **kwargs)
-
-        monkeypatch.setattr(state.predictor, "prepare_files", held_prepare)
+        gate = _hold_preparation(monkeypatch, state.predictor)
         first = threading.Thread(target=lambda: httpx.post(
             url + "/reconstruct", files=_files(1), params={"mesh": "none"}, timeout=30))
         first.start()  # holds the preparing thread
