@@ -97,6 +97,7 @@ class _RefinedRows:
     body_applied: list[torch.Tensor] = field(default_factory=list)
     before: list[torch.Tensor] = field(default_factory=list)
     after: list[torch.Tensor] = field(default_factory=list)
+    keypoint_error: list[torch.Tensor] = field(default_factory=list)
     time_ms: float = 0.0
 
     def add(self, ref: RefinedBatch, batch: MultiViewBatch) -> None:
@@ -108,6 +109,8 @@ class _RefinedRows:
         self.before.append(ref.error_before_px.cpu()[mask].float())
         self.after.append(ref.error_after_px.cpu()[mask].float())
         self.time_ms += ref.time_ms
+        if ref.keypoint_error_px is not None:
+            self.keypoint_error.append(ref.keypoint_error_px.cpu()[mask].float())
 
     def summary(self, samples: int) -> dict[str, float]:
         out = {f"refined_{k}": v for k, v in self.acc.summary().items()}
@@ -118,6 +121,12 @@ class _RefinedRows:
         out["reproj_before_px"] = float(torch.cat(self.before).nanmedian())
         out["reproj_after_px"] = float(torch.cat(self.after).nanmedian())
         out["refine_ms_per_request"] = self.time_ms / max(samples, 1)
+        if self.keypoint_error:
+            error = torch.cat(self.keypoint_error)
+            error = error[~error.isnan()]
+            if error.numel():
+                out["keypoint_error_px_median"] = float(error.median())
+                out["keypoint_error_over_20px"] = 100.0 * float((error > 20.0).float().mean())
         return out
 
 
@@ -163,7 +172,10 @@ def evaluate_views(
         detector, where it found a person), ``refined_views`` (% of views whose camera was
         refined), ``refined_requests`` (% of samples whose estimate changed),
         ``reproj_before_px`` / ``reproj_after_px`` (median reprojection error of the
-        keypoints, full-image px) and ``refine_ms_per_request`` (batched wall time).
+        keypoints, full-image px) and ``refine_ms_per_request`` (batched wall time); for the
+        detector also ``keypoint_error_px_median`` (over the views with keypoints, each view's
+        median distance of its points to the true H36M joints they name, px at a 256 px crop)
+        and ``keypoint_error_over_20px`` (% of those views above 20 px).
     """
     if oracle and oracle not in ORACLES:
         raise EvaluationError(f"oracle must be one of {ORACLES}, got {oracle!r}")

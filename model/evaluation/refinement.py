@@ -91,6 +91,8 @@ class RefinedBatch:
     error_before_px: torch.Tensor  # (B, V) median reprojection error at the start (NaN: none)
     error_after_px: torch.Tensor  # (B, V) the same after the fit
     time_ms: float  # the refiner's wall time for the batch
+    keypoint_error_px: torch.Tensor | None = None  # (B, V) the keypoints' median distance to
+    # the true H36M joint they name, px at a 256 px crop (NaN: no keypoints); detector only
 
 
 class EvalRefiner(Protocol):
@@ -257,8 +259,13 @@ class DetectorKeypointRefiner:
     def __init__(self, body: "SMPL", detector: "KeypointDetector", dataset: MultiViewDataset,
                  images: MultiViewDataset | None = None) -> None:
         from model.inference.refinement import KeypointStage
+        from model.keypoints.joint_map import load_joint_map
 
         self.stage = KeypointStage(body)
+        jm = load_joint_map()
+        named = (jm.h36m_joints >= 0).nonzero().flatten()
+        self.named_points = [jm.indices[int(k)] for k in named]  # BlazePose indices
+        self.named_joints = jm.h36m_joints[named]  # the H36M-17 joint each one names
         self.detector = detector
         self.dataset = dataset
         self.images = images
@@ -312,6 +319,9 @@ class DetectorKeypointRefiner:
             self.stage, requests, betas, pose, rot, cam, f64(center), f64(size), image_size,
             full_image_focal(image_size), batch.view_mask.cpu())
         b, v = batch.view_mask.shape
+        # how far the keypoints are from the true joints they name (a diagnostic)
+        true_px = center[:, :, None] + size[..., None, None] * batch.gt_joints2d  # (B, V, 17, 2)
+        kp_error = torch.full((b, v), float("nan"))
         has = torch.zeros(b, v, dtype=torch.bool)
         applied = torch.zeros(b, v, dtype=torch.bool)
         before = torch.full((b, v), float("nan"))
@@ -325,7 +335,12 @@ class DetectorKeypointRefiner:
             time_ms = max(time_ms, report.time_ms)  # one call for the whole batch
             body_applied[i] = report.applied
             for j, view in enumerate(report.views):
-                has[i, j] = requests[i].views[j].keypoints is not None
+                found_kp = requests[i].views[j].keypoints
+                has[i, j] = found_kp is not None
+                if found_kp is not None:
+                    found = torch.from_numpy(found_kp.points[self.named_points]).float()
+                    dist = (found - true_px[i, j, self.named_joints].cpu()).norm(dim=-1)
+                    kp_error[i, j] = dist.median() * CROP_PX / size[i, j].cpu()
                 applied[i, j] = view.applied
                 if view.error_before_px is not None:
                     before[i, j] = view.error_before_px
@@ -333,4 +348,4 @@ class DetectorKeypointRefiner:
                     after[i, j] = view.error_after_px
         dtype = out.betas.dtype
         return RefinedBatch(betas.to(dtype), pose.to(dtype), rot.to(dtype), has, applied,
-                            body_applied, before, after, time_ms)
+                            body_applied, before, after, time_ms, kp_error)

@@ -61,6 +61,12 @@ def refined_table(per_views: dict[int, dict[str, float]], label: str = "refined"
                 f"{m['reproj_before_px']:.1f} / {m['reproj_after_px']:.1f}"])
             rows.append(f"| {n} | {name} | " + " | ".join(cells) + " |")
     text = "\n".join(rows) + "\n"
+    errors = [(n, m) for n, m in sorted(per_views.items()) if "keypoint_error_px_median" in m]
+    if errors:
+        n, m = errors[-1]
+        text += (f"\nKeypoints against the true joints they name ({n} views): median "
+                 f"{m['keypoint_error_px_median']:.1f} px at a 256 px crop, "
+                 f"{m['keypoint_error_over_20px']:.0f}% of the views above 20 px.\n")
     if all(m["keypoint_views"] == 0.0 for m in per_views.values()):
         text += "\nNo view had keypoints: the refined rows are the network's estimate.\n"
     return text

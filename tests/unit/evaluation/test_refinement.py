@@ -168,6 +168,7 @@ def test_without_detections_the_refined_rows_are_the_network(data_dir: Path, bod
     assert set(nobody.sides) == {256}  # the 64 px crops upscaled
     for m in results.values():
         assert m["keypoint_views"] == 0.0 and m["refined_views"] == 0.0
+        assert "keypoint_error_px_median" not in m  # nothing to measure
         assert m["refined_mpjpe_mm"] == pytest.approx(m["mpjpe_mm"], abs=1e-3)
         assert m["refined_root_error_deg_median"] == pytest.approx(
             m["root_error_deg_median"], abs=1e-3)
@@ -200,4 +201,6 @@ def test_cli_refine_detector_on_a_tiny_set(data_dir: Path, tmp_path: Path) -> No
         assert 0.0 <= m["keypoint_views"] <= 100.0
         if m["keypoint_views"] == 0.0:  # BlazePose found nobody on these tiny renders
             assert m["refined_mpjpe_mm"] == pytest.approx(m["mpjpe_mm"], abs=1e-3)
+        else:
+            assert m["keypoint_error_px_median"] >= 0.0
     assert "refined, detector keypoints" in (out / "report.md").read_text()
