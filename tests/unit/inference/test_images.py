@@ -119,3 +119,30 @@ def test_every_mode_decodes_to_8_bit_rgb(mode: str) -> None:
         rgb = decode_image(data, 10**7).pixels
     assert rgb.shape == (40, 50, 3) and rgb.dtype == np.uint8
     assert rgb.std() > 10  # the picture survived (16-bit grey is not clipped to white)
+
+
+def test_large_jpegs_decode_at_a_reduced_scale_but_report_the_full_size() -> None:
+    image = Image.fromarray(np.asarray(_picture(64, 48).resize((640, 480))))
+    data = _encode(image, "JPEG")
+    decoded = decode_image(data, 10**7, reduction=lambda size: 0.3)
+    assert decoded.size == (640, 480) and decoded.reduced
+    assert decoded.pixels.shape == (240, 320, 3)  # the smallest DCT scale >= 0.3 is 1/2
+    full = decode_image(data, 10**7)
+    assert full.pixels.shape == (480, 640, 3) and not full.reduced
+    # a reduced decode looks like the full image downscaled
+    small = np.asarray(Image.fromarray(full.pixels).resize((320, 240), Image.BOX), np.float32)
+    assert np.abs(decoded.pixels.astype(np.float32) - small).mean() < 4.0
+    png = decode_image(_encode(image, "PNG"), 10**7, reduction=lambda size: 0.3)
+    assert png.pixels.shape == (480, 640, 3)  # only JPEG has DCT scaling
+
+
+def test_reduced_decode_of_a_rotated_jpeg_reports_the_rotated_full_size() -> None:
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    data = _encode(Image.fromarray(np.asarray(_picture(64, 48).resize((640, 480)))), "JPEG",
+                   exif=exif.tobytes())
+    seen = []
+    decoded = decode_image(data, 10**7,
+                           reduction=lambda size: seen.append(size) or 0.25)  # type: ignore[func-returns-value]
+    assert seen == [(480, 640)]  # the reduction is asked with the oriented full size
+    assert decoded.size == (480, 640) and decoded.pixels.shape == (160, 120, 3)
