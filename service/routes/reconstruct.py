@@ -5,8 +5,9 @@ import base64
 import time
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
+import orjson
 from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, UploadFile
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import Response
 
 from service.admission import Expired, Ticket
 from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded
@@ -79,13 +80,39 @@ def _refine(state: ServiceState, asked: str | None) -> bool:
     return state.settings.refine == "keypoints" and has_keypoints
 
 
-def _respond(state: ServiceState, rec: "Reconstruction", want_glb: bool,
-             mesh: str) -> tuple[dict[str, Any], bytes | None]:
+def without_none(value: Any) -> Any:
+    """`value` with every None-valued dict entry left out, at any depth (the layout of
+    ``model_dump(exclude_none=True)``)."""
+    if isinstance(value, dict):
+        return {k: without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list) and value and isinstance(value[0], dict):
+        return [without_none(v) for v in value]
+    return value
+
+
+def encode_response(body: dict[str, Any]) -> bytes:
+    """The JSON bytes of a response body this module built.
+
+    The body is built by our own code from typed results, so it is not validated again
+    against `ReconstructResponse` (that cost more than the JSON itself); a test checks that
+    these bytes equal the validated model's dump for every kind of response. orjson writes
+    floats in the same shortest round-trip form as the json module.
+    """
+    return orjson.dumps(without_none(body))
+
+
+def _respond(rec: "Reconstruction", want_glb: bool, mesh: str,
+             extra: dict[str, Any]) -> bytes:
+    """The answer's bytes, off the event loop: the GLB itself, or the JSON with `extra`."""
     from model.export.glb import reconstruction_glb
 
-    body = rec.to_dict()
     glb = reconstruction_glb(rec) if (want_glb or mesh == "glb") else None
-    return body, glb
+    if want_glb and glb is not None:
+        return glb
+    body = rec.to_dict()
+    body["mesh_glb_base64"] = base64.b64encode(glb).decode() if glb is not None else None
+    body.update(extra)
+    return encode_response(body)
 
 
 @router.post(
@@ -187,27 +214,25 @@ async def reconstruct(
 
     ticket.admission.observe("compute", info.compute_s, info.batch_views)
     ticket.move("responding")
-    body, glb = await loop.run_in_executor(state.prepare_pool, _respond, state, rec, want_glb,
-                                           mesh)
-    total_ms = (time.monotonic() - start) * 1000.0
     timing = {"queue_ms": info.queue_s * 1000.0, "inference_ms": info.compute_s * 1000.0,
-              "total_ms": total_ms}
-    batch = {"requests": info.batch_requests, "views": info.batch_views}
-    state.metrics.request_seconds.observe(total_ms / 1000.0)
-    if want_glb and glb is not None:
+              "total_ms": (time.monotonic() - start) * 1000.0}
+    extra = {
+        "timing": timing,
+        "batch": {"requests": info.batch_requests, "views": info.batch_views},
+        "model": {"weights": state.model_info.get("weights"),
+                  "random_weights": bool(state.model_info.get("random_weights")),
+                  "trained_on": state.model_info.get("trained_on")},
+    }
+    content = await loop.run_in_executor(state.prepare_pool, _respond, rec, want_glb, mesh,
+                                         extra)
+    state.metrics.request_seconds.observe(timing["total_ms"] / 1000.0)
+    if want_glb:
         headers = {
             "X-UHMR-Queue-Ms": f"{timing['queue_ms']:.3f}",
             "X-UHMR-Inference-Ms": f"{timing['inference_ms']:.3f}",
-            "X-UHMR-Total-Ms": f"{total_ms:.3f}",
+            "X-UHMR-Total-Ms": f"{timing['total_ms']:.3f}",
             "X-UHMR-Batch-Requests": str(info.batch_requests),
             "X-UHMR-Batch-Views": str(info.batch_views),
         }
-        return Response(glb, media_type=GLB_MEDIA_TYPE, headers=headers)
-    body["mesh_glb_base64"] = base64.b64encode(glb).decode() if glb is not None else None
-    body["timing"] = timing
-    body["batch"] = batch
-    body["model"] = {"weights": state.model_info.get("weights"),
-                     "random_weights": bool(state.model_info.get("random_weights")),
-                     "trained_on": state.model_info.get("trained_on")}
-    checked = ReconstructResponse.model_validate(body)
-    return JSONResponse(checked.model_dump(mode="json", exclude_none=True))
+        return Response(content, media_type=GLB_MEDIA_TYPE, headers=headers)
+    return Response(content, media_type="application/json")

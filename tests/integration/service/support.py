@@ -11,10 +11,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 from PIL import Image, ImageDraw
 
 from model.body.joints import SMPL_PARENTS
+from service.schemas import ReconstructResponse
 
 # A few thousand parameters: fast enough for dozens of requests on 2 cores.
 TINY_NETWORK = json.dumps({
@@ -165,3 +167,12 @@ def server_process(env: dict[str, str], timeout_s: float = 120.0,
             proc.kill()
             proc.wait()
         log.close()
+
+
+def assert_validated_layout(r: httpx.Response) -> None:
+    """The body the route encodes without validating is the schema's own dump of it: no field
+    the schema would drop, add (a default) or change (a type), no None."""
+    assert r.headers["content-type"] == "application/json"
+    sent = json.loads(r.content)
+    assert sent == ReconstructResponse.model_validate(sent).model_dump(mode="json",
+                                                                       exclude_none=True)

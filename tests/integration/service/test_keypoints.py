@@ -11,7 +11,7 @@ import pytest
 
 from service.app import create_app
 from tests.integration.service.conftest import tiny_settings
-from tests.integration.service.support import live_server
+from tests.integration.service.support import assert_validated_layout, live_server
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "service"
 VIEWS = json.loads((FIXTURES / "synthetic_views.json").read_text())["views"]
@@ -40,6 +40,7 @@ def test_views_without_a_box_get_blazepose_boxes_and_keypoints(blazepose_server:
     r = httpx.post(blazepose_server + "/reconstruct", files=_files(3), params={"mesh": "none"},
                    timeout=60)
     assert r.status_code == 200, r.text
+    assert_validated_layout(r)
     for view, truth in zip(r.json()["views"], VIEWS, strict=False):
         assert view["box_source"] == "detected"
         assert _iou(view["box"], truth["person_box"]) > 0.5, (view["box"], truth["person_box"])
@@ -91,6 +92,7 @@ def test_refinement_is_on_by_default_and_reports_what_it_did(blazepose_server: s
     r = httpx.post(blazepose_server + "/reconstruct", files=_files(3), data={"boxes": boxes},
                    timeout=60)
     assert r.status_code == 200, r.text
+    assert_validated_layout(r)  # refinement, network estimate, keypoints: all encoded as dumped
     body = r.json()
     ref, net = body["refinement"], body["network_estimate"]
     assert ref["iterations"] > 0 and ref["time_ms"] > 0 and len(ref["views"]) == 3

@@ -14,7 +14,7 @@ from service.schemas import ReconstructResponse
 from tests.conftest import FIXTURES
 from tests.integration.glb_validation import validate_glb
 from tests.integration.service.conftest import API_KEY
-from tests.integration.service.support import person_image
+from tests.integration.service.support import assert_validated_layout, person_image
 
 W, H = 160, 200
 RENDERS = FIXTURES / "service"  # views rendered by the project's synthetic renderer
@@ -32,6 +32,7 @@ def test_views_with_and_without_boxes(client: httpx.Client, views: int) -> None:
     boxes = [[10 + i, 12, 150, 190] if i % 2 == 0 else None for i in range(views)]
     r = client.post("/reconstruct", files=_files(views), data={"boxes": json.dumps(boxes)})
     assert r.status_code == 200, r.text
+    assert_validated_layout(r)
     body = ReconstructResponse.model_validate(r.json())
     assert len(body.views) == views and len(body.betas) == 10
     assert len(body.body_pose_aa) == 23 and len(body.body_pose_rotmat) == 23
