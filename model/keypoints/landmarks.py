@@ -125,6 +125,7 @@ def refine_from_heatmap(xy: np.ndarray, heatmap: np.ndarray) -> np.ndarray:
     As MediaPipe does: the window is centred on the landmark's heatmap cell, shrunk at the
     edges; the mean uses cell indices / heatmap size (no half-cell shift); a landmark moves
     only if its window's peak confidence is at least 0.5, and one outside the heatmap stays.
+    All landmarks at once: window cells outside the heatmap weigh 0.
 
     Args:
         xy: (L, 2) landmarks normalised to the crop.
@@ -136,19 +137,29 @@ def refine_from_heatmap(xy: np.ndarray, heatmap: np.ndarray) -> np.ndarray:
     hm_h, hm_w, _ = heatmap.shape
     out = xy.copy()
     half = (HEATMAP_KERNEL - 1) // 2
-    for i, (x, y) in enumerate(xy):
-        if not (np.isfinite(x) and np.isfinite(y)):
-            continue
-        col, row = int(x * hm_w), int(y * hm_h)  # C++ float -> int truncates
-        if not (0 <= col < hm_w and 0 <= row < hm_h) or x < 0 or y < 0:
-            continue
-        r0, r1 = max(0, row - half), min(hm_h, row + half + 1)
-        c0, c1 = max(0, col - half), min(hm_w, col + half + 1)
-        conf = _sigmoid(heatmap[r0:r1, c0:c1, i].astype(np.float64))  # (rows, cols)
-        total = conf.sum()
-        if conf.max() >= HEATMAP_MIN_CONFIDENCE and total > 0:
-            rows, cols = np.mgrid[r0:r1, c0:c1]
-            out[i] = [(cols * conf).sum() / hm_w / total, (rows * conf).sum() / hm_h / total]
+    with np.errstate(invalid="ignore"):
+        inside = (np.isfinite(xy).all(axis=1) & (xy[:, 0] >= 0) & (xy[:, 1] >= 0)
+                  & (xy[:, 0] * hm_w < hm_w) & (xy[:, 1] * hm_h < hm_h))
+    which = np.flatnonzero(inside)
+    if which.size == 0:
+        return out
+    col = (xy[which, 0] * hm_w).astype(np.int64)  # C++ float -> int truncates (x >= 0)
+    row = (xy[which, 1] * hm_h).astype(np.int64)
+    offsets = np.arange(-half, half + 1)
+    rows = row[:, None] + offsets  # (n, K) window rows, some outside the heatmap
+    cols = col[:, None] + offsets  # (n, K)
+    valid = (((rows >= 0) & (rows < hm_h))[:, :, None]
+             & ((cols >= 0) & (cols < hm_w))[:, None, :])  # (n, K, K)
+    logits = heatmap[np.clip(rows, 0, hm_h - 1)[:, :, None],
+                     np.clip(cols, 0, hm_w - 1)[:, None, :], which[:, None, None]]  # (n, K, K)
+    conf = np.where(valid, _sigmoid(logits.astype(np.float64)), 0.0)  # the window, shrunk
+    total = conf.sum(axis=(1, 2))
+    peak = conf.max(axis=(1, 2))
+    moves = (peak >= HEATMAP_MIN_CONFIDENCE) & (total > 0)
+    safe = np.where(total > 0, total, 1.0)
+    mean_x = (conf * cols[:, None, :]).sum(axis=(1, 2)) / hm_w / safe
+    mean_y = (conf * rows[:, :, None]).sum(axis=(1, 2)) / hm_h / safe
+    out[which[moves]] = np.stack([mean_x, mean_y], axis=1)[moves]
     return out
 
 

@@ -45,3 +45,32 @@ def test_heatmap_refinement_moves_confident_points_only() -> None:
     # a point outside the heatmap stays where it is
     np.testing.assert_allclose(refine_from_heatmap(np.array([[1.2, 0.5]]), heatmap[..., :1]),
                                [[1.2, 0.5]])
+
+
+def _refine_one_by_one(xy: np.ndarray, heatmap: np.ndarray) -> np.ndarray:
+    """The window mean written landmark by landmark, as MediaPipe's C++ loops (the oracle)."""
+    hm_h, hm_w, _ = heatmap.shape
+    out = xy.copy()
+    for i, (x, y) in enumerate(xy):
+        if not (np.isfinite(x) and np.isfinite(y)) or x < 0 or y < 0:
+            continue
+        col, row = int(x * hm_w), int(y * hm_h)
+        if not (col < hm_w and row < hm_h):
+            continue
+        r0, r1, c0, c1 = max(0, row - 3), min(hm_h, row + 4), max(0, col - 3), min(hm_w, col + 4)
+        conf = 1.0 / (1.0 + np.exp(-heatmap[r0:r1, c0:c1, i].astype(np.float64)))
+        if conf.max() >= 0.5 and conf.sum() > 0:
+            rows, cols = np.mgrid[r0:r1, c0:c1]
+            out[i] = [(cols * conf).sum() / hm_w / conf.sum(),
+                      (rows * conf).sum() / hm_h / conf.sum()]
+    return out
+
+
+def test_heatmap_refinement_equals_the_landmark_by_landmark_window_mean() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        heatmap = rng.normal(-2.0, 3.0, (64, 64, 39)).astype(np.float32)
+        xy = rng.uniform(-0.1, 1.1, (39, 2))  # some outside, many at the edges' windows
+        xy[rng.integers(39)] = np.nan
+        np.testing.assert_allclose(refine_from_heatmap(xy, heatmap),
+                                   _refine_one_by_one(xy, heatmap), rtol=0, atol=1e-12)
