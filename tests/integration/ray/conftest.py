@@ -1,0 +1,150 @@
+"""A local two-node Ray cluster with the service deployed on Serve (module-wide), and the
+``ray`` marker.
+
+The two nodes are two real raylets on this machine (`ray.cluster_utils.Cluster`, Ray's own
+multi-node test harness): each has its own node id, object store and worker processes, and one
+GCS on the head. Each node carries a custom resource (``uhmr_node_a``, ``uhmr_node_b``) only to
+name it; the replicas are spread by ``max_replicas_per_node=1``. One HTTP proxy, on the head;
+its preference for replicas on its own node is turned off so that it routes by load to both
+(in a real cluster, a load balancer spreads requests over every node's proxy instead). Everything
+the cluster started is stopped at the end by process id, whatever happened.
+"""
+
+import re
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+
+# Figures the tests measure, printed at the end of the run (test name, text).
+FIGURES: list[tuple[str, str]] = []
+
+# The replicas' UHMR_* settings; the in-process reference app uses the same.
+REPLICA_ENV = {
+    "UHMR_DETECTOR": "none",  # boxes are given; no keypoints, so no refinement
+    "UHMR_TORCH_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "UHMR_MAX_BATCH_DELAY_MS": "10",
+}
+APP_NAME = "uhmr"
+REPLICA_CLASS = "ServeReplica:uhmr:uhmr"  # Serve's actor class name: app, deployment
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "ray: starts a local Ray cluster (two raylets on this machine) and Serve; "
+                   "part of the default run, skipped where ray is not installed")
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    if FIGURES:
+        terminalreporter.section("Ray Serve figures")
+        for test, text in FIGURES:
+            terminalreporter.write_line(f"{test}: {text}")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class ServeCluster:
+    url: str  # Serve's HTTP proxy
+    node_ids: list[str]  # head first
+    started_s: float  # cluster start to the deployment answering
+    cluster: Any = field(repr=False)
+
+
+def replicas() -> list[Any]:
+    """The ALIVE replica actors of the deployment (Ray's state API: node_id, pid)."""
+    from ray.util.state import list_actors
+
+    return list_actors(filters=[("class_name", "=", REPLICA_CLASS), ("state", "=", "ALIVE")])
+
+
+def served_by_replica() -> dict[str, float]:
+    """POST /reconstruct requests each replica answered (Serve's request counter, per replica
+    id, from every node's Ray metrics endpoint; it lags a few seconds behind)."""
+    import httpx
+    import ray
+
+    counts: dict[str, float] = {}
+    pattern = re.compile(r"^ray_serve_deployment_request_counter\w*_total\{(.*)\} (\S+)$", re.M)
+    for node in ray.nodes():
+        if not node["Alive"]:
+            continue
+        text = httpx.get(f"http://127.0.0.1:{node['MetricsExportPort']}/metrics", timeout=10).text
+        for labels, value in pattern.findall(text):
+            tags = dict(re.findall(r'(\w+)="([^"]*)"', labels))
+            if tags.get("route") == "/reconstruct":
+                counts[tags["replica"]] = counts.get(tags["replica"], 0.0) + float(value)
+    return counts
+
+
+def _stop(cluster: Any, procs: list[Any], temp_dir: str) -> None:
+    """Serve, the driver's connection, the cluster; then any process left, by its pid."""
+    import psutil
+    import ray
+    from ray import serve
+
+    if ray.is_initialized():
+        try:
+            serve.shutdown()
+        finally:
+            ray.shutdown()
+    if cluster is not None:
+        cluster.shutdown()
+    _, alive = psutil.wait_procs(procs, timeout=15)
+    for proc in alive:
+        try:
+            proc.kill()
+        except psutil.NoSuchProcess:
+            pass
+    psutil.wait_procs(alive, timeout=10)
+    shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def serve_cluster() -> Iterator[ServeCluster]:
+    import psutil
+    import ray
+    from ray import serve
+    from ray.cluster_utils import Cluster
+
+    from service.ray_serve import UHMRDeployment
+
+    temp_dir = tempfile.mkdtemp(prefix="uhmr-ray-")  # short: Ray puts unix sockets in it
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}  # other fixtures' servers stay
+    cluster = None
+    t0 = time.monotonic()
+    patch = pytest.MonkeyPatch()
+    try:
+        # Read by the proxy when it starts (the cluster's processes inherit this environment).
+        patch.setenv("RAY_SERVE_PROXY_PREFER_LOCAL_NODE_ROUTING", "0")
+        cluster = Cluster(initialize_head=True, shutdown_at_exit=True, head_node_args={
+            "num_cpus": 2, "resources": {"uhmr_node_a": 1}, "temp_dir": temp_dir,
+            "include_dashboard": True, "dashboard_port": free_port()})  # the state API
+        cluster.add_node(num_cpus=2, resources={"uhmr_node_b": 1}, temp_dir=temp_dir)
+        cluster.wait_for_nodes()
+        ray.init(address=cluster.address, log_to_driver=False)
+        port = free_port()
+        serve.start(proxy_location="HeadOnly", http_options={"host": "127.0.0.1", "port": port})
+        deployment = UHMRDeployment.options(
+            num_replicas=2, max_replicas_per_node=1, health_check_period_s=2.0,
+            graceful_shutdown_timeout_s=5.0,
+            ray_actor_options={"num_cpus": 1, "runtime_env": {"env_vars": REPLICA_ENV}})
+        serve.run(deployment.bind(), name=APP_NAME, route_prefix="/")
+        nodes = [cluster.head_node.node_id, *(n.node_id for n in cluster.worker_nodes)]
+        yield ServeCluster(f"http://127.0.0.1:{port}", nodes, time.monotonic() - t0, cluster)
+    finally:
+        procs = [p for p in me.children(recursive=True) if p.pid not in before]
+        _stop(cluster, procs, temp_dir)
+        patch.undo()
