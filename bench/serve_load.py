@@ -4,7 +4,9 @@ For each mode the script starts the service (uvicorn, its own process) with the 
 then for each client count runs closed-loop clients (httpx; each sends its next request as
 soon as the last one answers) for a fixed time after a warm-up. Each request carries a seeded
 number of views (1..8) of one synthetic person, rendered by `model.data.synthetic` (full
-images, JPEG) with the person box given, so the server does not run the HOG detector.
+images, JPEG), by default with the person box given and `refine=none`, so the server runs no
+detector; `--boxes off --refine keypoints` is the default path (BlazePose finds the person and
+its keypoints, refinement fits them), `--mesh glb` adds the GLB.
 
     batching off: UHMR_MAX_BATCH_VIEWS=1, UHMR_MAX_BATCH_DELAY_MS=0 (one request per forward)
     batching on:  UHMR_MAX_BATCH_VIEWS=32, UHMR_MAX_BATCH_DELAY_MS=10 (the defaults;
@@ -83,12 +85,16 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start_server(mode: str, port: int, extra_env: dict[str, str]) -> subprocess.Popen[bytes]:
+def start_server(mode: str, port: int, extra_env: dict[str, str],
+                 code: Path = ROOT) -> subprocess.Popen[bytes]:
+    """The service in its own process; `code` is the checkout it runs (e.g. a `git worktree`
+    of an earlier commit, to measure a change before and after in one run)."""
     env = os.environ | {"UHMR_DETECTOR": "none"} | MODES[mode] | extra_env
+    env["PYTHONPATH"] = str(code)  # the checkout's packages before the editable install's
     proc = subprocess.Popen(
         [sys.executable, "-m", "uvicorn", "service.app:create_app", "--factory",
          "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
-        cwd=ROOT, env=env)
+        cwd=code, env=env)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
         try:
@@ -151,8 +157,22 @@ class LevelResult:
                 f"{self.cpu_ms_per_view:.1f} |")
 
 
+@dataclass(frozen=True)
+class Shape:
+    """What each request asks for: boxes given or not, ?mesh, ?refine."""
+
+    boxes: bool = True
+    mesh: str = "none"
+    refine: str = "none"
+
+    def describe(self) -> str:
+        return (f"boxes {'given' if self.boxes else 'not given (detected)'}, mesh={self.mesh}, "
+                f"refine={self.refine}")
+
+
 async def run_level(url: str, pid: int, mode: str, clients: int, pool: list[list[View]],
-                    seed: int, warmup_s: float, duration_s: float) -> LevelResult:
+                    seed: int, warmup_s: float, duration_s: float,
+                    shape: Shape = Shape()) -> LevelResult:
     counters = {"ok": 0, "views": 0, "rejected": 0, "errors": 0}
     latencies: list[float] = []
     phase = {"measuring": False, "stop": False}
@@ -164,11 +184,12 @@ async def run_level(url: str, pid: int, mode: str, clients: int, pool: list[list
             person = pool[int(rng.integers(len(pool)))]
             views = person[:n]
             files = [("images", (f"{i}.jpg", v.jpeg, "image/jpeg")) for i, v in enumerate(views)]
-            boxes = "[" + ",".join(str(v.box) for v in views) + "]"
+            data = {"boxes": "[" + ",".join(str(v.box) for v in views) + "]"} if shape.boxes \
+                else {}
             start = time.monotonic()
             try:
-                r = await http.post("/reconstruct", files=files, data={"boxes": boxes},
-                                    params={"mesh": "none"})
+                r = await http.post("/reconstruct", files=files, data=data,
+                                    params={"mesh": shape.mesh, "refine": shape.refine})
             except httpx.HTTPError:
                 if phase["measuring"]:
                     counters["errors"] += 1
@@ -227,13 +248,36 @@ def main() -> int:
     parser.add_argument("--torch-threads", default="2")
     parser.add_argument("--batch-views", type=int, default=32,
                         help="UHMR_MAX_BATCH_VIEWS with batching on")
+    parser.add_argument("--boxes", choices=("on", "off"), default="on",
+                        help="off: no boxes, the server detects (UHMR_DETECTOR=blazepose)")
+    parser.add_argument("--mesh", choices=("none", "glb"), default="none")
+    parser.add_argument("--refine", choices=("none", "keypoints"), default="none",
+                        help="keypoints: the default path's BlazePose fit (needs the detector)")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=BASE,K=V,...",
+                        help="another server for --modes: the mode BASE (off or on) with "
+                             "these UHMR_* settings, and code=DIR to run another checkout; "
+                             "e.g. on-1t=on,UHMR_TORCH_THREADS=1 or before=on,code=/tmp/wt")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here")
     args = parser.parse_args()
+    code: dict[str, Path] = {}
+    for spec in args.variant:
+        name, _, rest = spec.partition("=")
+        base, *pairs = rest.split(",")
+        MODES[name] = dict(MODES[base])
+        for pair in pairs:
+            key, _, value = pair.partition("=")
+            if key == "code":
+                code[name] = Path(value).resolve()
+            else:
+                MODES[name][key] = value
+    shape = Shape(boxes=args.boxes == "on", mesh=args.mesh, refine=args.refine)
     MODES["on"]["UHMR_MAX_BATCH_VIEWS"] = str(args.batch_views)
     w, h = (int(v) for v in args.image_size.split("x"))
     pool, source = render_pool(args.samples, args.seed, (w, h))
     load_before = os.getloadavg()
     extra = {"UHMR_TORCH_THREADS": args.torch_threads}
+    if not shape.boxes or shape.refine != "none":
+        extra["UHMR_DETECTOR"] = "blazepose"  # the default path: detection and keypoints
     if "UHMR_CHECKPOINT" not in os.environ and not (ROOT / "model/assets/uhmr_demo.safetensors"
                                                    ).is_file():
         extra["UHMR_NETWORK_CONFIG"] = "demo"  # same network size as the demo checkpoint
@@ -243,7 +287,8 @@ def main() -> int:
     try:
         for mode in modes:  # both servers stay up; an idle one costs no CPU
             port = free_port()
-            servers[mode] = (start_server(mode, port, extra), f"http://127.0.0.1:{port}")
+            servers[mode] = (start_server(mode, port, extra, code.get(mode, ROOT)),
+                             f"http://127.0.0.1:{port}")
         info = httpx.get(servers[modes[0]][1] + "/info", timeout=10).json()
         # Levels outer, modes inner: off and on run back to back, so slow drifts in the
         # machine's load (other jobs) hit both alike.
@@ -251,21 +296,23 @@ def main() -> int:
             for mode in modes:
                 proc, url = servers[mode]
                 res = asyncio.run(run_level(url, proc.pid, mode, clients, pool, args.seed,
-                                            args.warmup, args.duration))
+                                            args.warmup, args.duration, shape))
                 print(res.row(), flush=True)
                 results.append(res)
     finally:
         for proc, _ in servers.values():
             proc.terminate()
             proc.wait(timeout=60)
-    header = ("| batching | clients | requests/s | views/s | p50 ms | p95 ms | p99 ms | "
+    header = ("| server | clients | requests/s | views/s | p50 ms | p95 ms | p99 ms | "
               "429 % | errors | views/batch | requests/batch | server CPU ms/view |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [
+        "Command: `" + " ".join(["nice", ".venv/bin/python", *sys.argv]) + "`.",
         f"Machine: {machine()}.",
         f"Model: {info['model']['weights']} weights, {info['model']['parameters']:,} parameters, "
         f"input {info['model']['input_size']} px; torch threads {args.torch_threads}.",
-        f"Images: {source}; 1..8 views per request (seeded), boxes given, mesh=none.",
+        f"Images: {source}; 1..8 views per request (seeded), {shape.describe()}; "
+        f"UHMR_DETECTOR={extra.get('UHMR_DETECTOR', 'none')}.",
         f"Batching on: UHMR_MAX_BATCH_VIEWS={args.batch_views}, UHMR_MAX_BATCH_DELAY_MS=10.",
         f"Each level: {args.warmup:.0f} s warm-up, then {args.duration:.0f} s measured; "
         "client and server share the machine.",
@@ -275,14 +322,21 @@ def main() -> int:
         "", header, *[r.row() for r in sorted(results, key=lambda r: (r.mode, r.clients))],
     ]
     by = {(r.mode, r.clients): r for r in results}
-    for c in (int(c) for c in args.clients.split(",")):
-        off, on = by.get(("off", c)), by.get(("on", c))
+    for name, env in MODES.items():
+        if name in modes and (name in code or name not in ("off", "on")):
+            lines.append(f"\n`{name}`: " + ", ".join(
+                f"{k}={v}" for k, v in env.items()) + (f", code {code[name]}" if name in code
+                                                       else ""))
+    pairs = [(m, c) for c in (int(c) for c in args.clients.split(","))
+             for m in modes if m != "off"]
+    for mode, c in pairs:
+        off, on = by.get(("off", c)), by.get((mode, c))
         if off and on and off.views:
             p99_off = np.percentile(off.latencies, 99) if off.latencies else float("nan")
             p99_on = np.percentile(on.latencies, 99) if on.latencies else float("nan")
             gain = (on.views / on.seconds) / (off.views / off.seconds)
             cpu_gain = off.cpu_ms_per_view / max(on.cpu_ms_per_view, 1e-9)
-            lines.append(f"\n{c} clients: batching on gives {gain:.2f}x the "
+            lines.append(f"\n{c} clients: `{mode}` gives {gain:.2f}x the "
                          f"views/s of batching off; p99 {p99_on * 1000:.0f} ms vs "
                          f"{p99_off * 1000:.0f} ms; {cpu_gain:.2f}x fewer server CPU ms "
                          "per view.")

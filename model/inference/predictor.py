@@ -324,18 +324,21 @@ class Predictor:
         b = len(requests)
         v_max = max(r.num_views for r in requests)
         s = self.input_size
-        images = torch.zeros(b, v_max, 3, s, s)
         view_mask = torch.zeros(b, v_max, dtype=torch.bool)
-        centers = torch.zeros(b, v_max, 2, dtype=torch.float64)
-        sizes = torch.ones(b, v_max, dtype=torch.float64)
-        image_size = torch.ones(b, v_max, 2, dtype=torch.float64)
         for i, req in enumerate(requests):
-            for j, view in enumerate(req.views):
-                images[i, j] = view.crop
-                view_mask[i, j] = True
-                centers[i, j] = torch.tensor(view.transform.center)
-                sizes[i, j] = view.transform.size
-                image_size[i, j] = torch.tensor(view.image_size, dtype=torch.float64)
+            view_mask[i, :req.num_views] = True
+        real = [view for req in requests for view in req.views]  # view_mask's row-major order
+        images = torch.zeros(b, v_max, 3, s, s)
+        images[view_mask] = torch.stack([view.crop for view in real])
+        centers = torch.zeros(b, v_max, 2, dtype=torch.float64)
+        centers[view_mask] = torch.tensor([view.transform.center for view in real],
+                                          dtype=torch.float64)
+        sizes = torch.ones(b, v_max, dtype=torch.float64)
+        sizes[view_mask] = torch.tensor([view.transform.size for view in real],
+                                        dtype=torch.float64)
+        image_size = torch.ones(b, v_max, 2, dtype=torch.float64)
+        image_size[view_mask] = torch.tensor([view.image_size for view in real],
+                                             dtype=torch.float64)
         out = self.network(images.to(self.device), view_mask.to(self.device))
 
         # Post-processing in float64 on the CPU: cheap, and exact enough to compare batches.
