@@ -31,6 +31,9 @@ class Settings(BaseSettings):
         default=None, description="random weights of this UHMRConfig (inline JSON, a file, or "
                                   "'demo'); for tests and benchmarks")
     device: str = Field(default="cpu", description="torch device, e.g. cpu or cuda:0")
+    precision: Literal["float32", "float16", "bfloat16"] = Field(
+        default="float32", description="dtype of the network's forward pass (torch.autocast); "
+                                       "the body, geometry and refinement stay float32/64")
     torch_threads: int | None = Field(
         default=None, ge=1, description="torch intra-op threads; default: torch's choice")
     detector: Literal["blazepose", "hog", "none"] = Field(

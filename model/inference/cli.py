@@ -18,6 +18,7 @@ import torch
 from model.inference.detection import DETECTORS
 from model.inference.errors import InferenceError
 from model.inference.images import decode_image
+from model.inference.loading import PRECISIONS
 from model.inference.outputs import Reconstruction, ViewReconstruction
 from model.inference.predictor import Predictor
 
@@ -51,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--network-config", default=None,
                         help="random weights of this UHMRConfig (JSON, file or 'demo')")
     parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument("--precision", choices=PRECISIONS, default="float32",
+                        help="dtype of the network's forward pass (torch.autocast; the body and "
+                             "the refinement stay float32/64)")
     parser.add_argument("--detector", choices=DETECTORS, default="blazepose",
                         help="person detector for views without a box: blazepose (box and 33 "
                              "keypoints), hog (box) or none (the whole image)")
@@ -134,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         network_config=args.network_config,
         device=args.device,
         detector=args.detector,
+        precision=args.precision,
         official_config=args.official_config,
     )
     try:  # the service's decode-and-crop path, so both give the same result for a file

@@ -1,17 +1,22 @@
-"""Which weights and body model a `Predictor` runs, and how they are found.
+"""Which weights and body model a `Predictor` runs, how they are found, and in what precision.
 
 Order: an explicit checkpoint of ours, else an official release file, else the demo
 checkpoint shipped in ``model/assets/`` (unless a network config asks for random weights),
 else random weights of the demo network config with a loud warning: such a model serves noise.
+
+Precision (`autocast_dtype`): the network's forward pass may run under `torch.autocast` in
+float16 or bfloat16; the weights stay float32, and the body, geometry and refinement after it
+stay float32 / float64 whatever the precision.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import torch
 from torch import nn
@@ -37,6 +42,8 @@ SYNTHETIC_WARNING = (
 RANDOM_SEED = 0  # random weights are seeded so that two processes serve the same network
 
 WeightsSource = Literal["checkpoint", "official", "demo", "random"]
+Precision = Literal["float32", "float16", "bfloat16"]  # of the network's forward pass
+PRECISIONS: tuple[Precision, ...] = get_args(Precision)
 
 
 class ModelLoadError(ValueError):
@@ -97,6 +104,36 @@ class LoadedModel:
             "config": to_dict(self.config),
             "metadata": _jsonable(self.metadata),
         }
+
+
+def autocast_dtype(device: torch.device, precision: str) -> torch.dtype | None:
+    """The `torch.autocast` dtype of the network's forward pass, or None for float32 (no
+    autocast: the weights' own float32, bit for bit).
+
+    float16 and bfloat16 are accepted wherever this torch build can autocast to them on
+    `device` (CUDA: both, bfloat16 from Ampere on; CPU: both in torch >= 2.3, float16 being
+    emulated, and slow, on CPUs without AVX512-FP16 / AMX-FP16).
+
+    Raises:
+        ModelLoadError: an unknown precision, or one `device` cannot autocast to.
+    """
+    if precision not in PRECISIONS:
+        raise ModelLoadError(f"precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+    if precision == "float32":
+        return None
+    dtype: torch.dtype = getattr(torch, precision)
+    try:
+        with warnings.catch_warnings():  # torch warns, and disables autocast, where it cannot
+            warnings.simplefilter("ignore")
+            with torch.autocast(device.type, dtype=dtype):
+                enabled = (torch.is_autocast_enabled(device.type)
+                           and torch.get_autocast_dtype(device.type) == dtype)
+    except RuntimeError as e:  # e.g. bfloat16 on a CUDA device before Ampere
+        raise ModelLoadError(f"precision {precision} on {device}: {e}; use float32") from e
+    if not enabled:
+        raise ModelLoadError(f"precision {precision}: torch {torch.__version__} cannot autocast "
+                             f"to {precision} on {device}; use float32")
+    return dtype
 
 
 def _jsonable(data: dict[str, Any]) -> dict[str, Any]:

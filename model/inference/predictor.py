@@ -42,7 +42,7 @@ from model.inference.boxes import as_box, box_to_decoded, box_to_full, check_box
 from model.inference.detection import KEYPOINT_MAX_SIDE, DetectorName, build_detectors
 from model.inference.errors import InferenceError
 from model.inference.images import MIN_IMAGE_SIDE_PX, decode_image
-from model.inference.loading import LoadedModel, load_model
+from model.inference.loading import LoadedModel, Precision, autocast_dtype, load_model
 from model.inference.outputs import (
     Box,
     BoxSource,
@@ -90,6 +90,13 @@ class Predictor:
             given box of the others when `prepare` is asked for keypoints.
         channels_last: store conv weights channels-last (NHWC): oneDNN's preferred layout,
             about 1.3x faster on CPU here; results change only by float rounding.
+        precision: dtype of the network's forward pass: ``float32`` (no autocast), or
+            ``float16`` / ``bfloat16`` under `torch.autocast` on `device`
+            (`model.inference.loading.autocast_dtype`). The body model, the geometry, the
+            refinement and the results stay float32 / float64.
+
+    Raises:
+        ModelLoadError: a precision `device` cannot autocast to.
     """
 
     def __init__(
@@ -99,9 +106,12 @@ class Predictor:
         detector: PersonDetector | None = None,
         keypoints: KeypointDetector | None = None,
         channels_last: bool = True,
+        precision: Precision = "float32",
     ) -> None:
         self.loaded = loaded
         self.device = torch.device(device)
+        self.precision = precision
+        self._autocast = autocast_dtype(self.device, precision)  # None: float32, no autocast
         self.network = loaded.network.to(self.device).eval()
         if channels_last:  # what Module.to(memory_format=...) does, in typed form
             for param in self.network.parameters():
@@ -129,14 +139,17 @@ class Predictor:
         device: str = "cpu",
         detector: DetectorName = "none",
         official_config: Path | None = None,
+        precision: Precision = "float32",
     ) -> Predictor:
         """Load weights (ours, official with its experiment YAML, the demo checkpoint, or
         random) and the body model; `detector` names the person detector
-        (`model.inference.detection.build_detectors`)."""
+        (`model.inference.detection.build_detectors`); `precision` as in `Predictor`."""
+        autocast_dtype(torch.device(device), precision)  # fail before loading the weights
         loaded = load_model(checkpoint, official_checkpoint, body_model, network_config,
                             official_config)
         person, keypoints = build_detectors(detector)
-        return cls(loaded, device=device, detector=person, keypoints=keypoints)
+        return cls(loaded, device=device, detector=person, keypoints=keypoints,
+                   precision=precision)
 
     # ---- preparation (CPU, thread-safe) -------------------------------------------------
 
@@ -339,9 +352,15 @@ class Predictor:
         image_size = torch.ones(b, v_max, 2, dtype=torch.float64)
         image_size[view_mask] = torch.tensor([view.image_size for view in real],
                                              dtype=torch.float64)
-        out = self.network(images.to(self.device), view_mask.to(self.device))
+        images, view_mask = images.to(self.device), view_mask.to(self.device)
+        if self._autocast is None:  # float32: the weights' own precision, no autocast
+            out = self.network(images, view_mask)
+        else:
+            with torch.autocast(self.device.type, dtype=self._autocast):
+                out = self.network(images, view_mask)
 
         # Post-processing in float64 on the CPU: cheap, and exact enough to compare batches.
+        # Everything after the network is float32 (the body) or float64, whatever its precision.
         rot = out.global_orient.double().cpu()  # (B, V, 3, 3)
         pose = out.body_pose.double().cpu()  # (B, 23, 3, 3)
         betas = out.betas.double().cpu()  # (B, 10)
@@ -351,7 +370,7 @@ class Predictor:
                                   sizes, image_size, focal, view_mask)  # betas ... cam updated
         cam_t = weak_cam_to_translation(cam)  # (B, V, 3)
         eye = torch.eye(3, device=self.device).expand(b, 3, 3)
-        dtype = out.betas.dtype
+        dtype = torch.float32
         body = self.body(betas=betas.to(self.device, dtype),
                          body_pose=pose.to(self.device, dtype), global_orient=eye)
         # axis-angle for the whole batch at once (per request it cost more than the forward)

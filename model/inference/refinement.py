@@ -40,7 +40,7 @@ class KeypointStage:
     """The refiner with the targets of the body it fits.
 
     Args:
-        body: the Predictor's body model.
+        body: the Predictor's body model, on any device (the fit runs in float64 on the CPU).
         iterations: Levenberg-Marquardt steps (`model.refine.RefineConfig.iterations`).
     """
 

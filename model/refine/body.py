@@ -28,6 +28,10 @@ def _tree_levels(parents: list[int]) -> list[list[int]]:
     return [[j for j in range(len(parents)) if depth[j] == d] for d in range(max(depth) + 1)]
 
 
+def _cpu64(x: torch.Tensor) -> torch.Tensor:
+    return x.detach().to("cpu", torch.float64)
+
+
 def _take(x: torch.Tensor, index: list[int]) -> torch.Tensor:
     """``x[:, index]``, as a view when `index` is a run or one repeated entry (cheaper)."""
     first = index[0]
@@ -42,8 +46,12 @@ class KeypointBody(nn.Module):
     """K regressed points (and the root joint) of an SMPL-layout body, without the mesh.
 
     Args:
-        body: the body model (its buffers are contracted with `regressor` once, here).
+        body: the body model (its buffers are contracted with `regressor` once, here), on
+            any device.
         regressor: (K, M) vertex weights of the target points.
+
+    The buffers are float64 on the CPU, where the refinement runs, whatever the device of
+    `body` (a Predictor's body lives on the network's device).
     """
 
     joints_template: torch.Tensor
@@ -61,22 +69,22 @@ class KeypointBody(nn.Module):
         m = body.num_vertices
         if regressor.dim() != 2 or regressor.shape[1] != m:
             raise ValueError(f"regressor: expected (K, {m}), got {tuple(regressor.shape)}")
-        reg = regressor.to(torch.float64)
-        j_reg = body.J_regressor.double()
+        reg = _cpu64(regressor)
+        j_reg, v_template, shapedirs = (_cpu64(body.J_regressor), _cpu64(body.v_template),
+                                        _cpu64(body.shapedirs))
         # J(beta) = J_reg (T + S beta): linear in beta
-        self.register_buffer("joints_template", j_reg @ body.v_template.double())  # (24, 3)
-        self.register_buffer("joints_shapedirs",
-                             torch.einsum("jm,mcs->jcs", j_reg, body.shapedirs.double()))
+        self.register_buffer("joints_template", j_reg @ v_template)  # (24, 3)
+        self.register_buffer("joints_shapedirs", torch.einsum("jm,mcs->jcs", j_reg, shapedirs))
         support = (reg != 0).any(dim=0).nonzero(as_tuple=True)[0]  # (U,) vertices read
         reg = reg[:, support]
-        rw = reg[:, :, None] * body.lbs_weights.double()[support][None]  # (K, U, 24) r_ki w_ij
+        rw = reg[:, :, None] * _cpu64(body.lbs_weights)[support][None]  # (K, U, 24) r_ki w_ij
         self.register_buffer("points_template",
-                             torch.einsum("kmj,mc->kjc", rw, body.v_template.double()[support]))
+                             torch.einsum("kmj,mc->kjc", rw, v_template[support]))
         self.register_buffer("points_shapedirs", torch.einsum(
-            "kmj,mcs->kjcs", rw, body.shapedirs.double()[support]))
+            "kmj,mcs->kjcs", rw, shapedirs[support]))
         posedirs = None
         if body.posedirs is not None:
-            posedirs = torch.einsum("kmj,mcp->kjcp", rw, body.posedirs.double()[support])
+            posedirs = torch.einsum("kmj,mcp->kjcp", rw, _cpu64(body.posedirs)[support])
         self.register_buffer("points_posedirs", posedirs)
         self.register_buffer("points_weights", rw.sum(dim=1))  # (K, 24)
         parents = [int(p) for p in body.parents.tolist()]

@@ -127,18 +127,23 @@ class KeypointRefiner:
     def project(self, betas: torch.Tensor, body_pose: torch.Tensor,
                 global_orient: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
                 principal_point: torch.Tensor) -> torch.Tensor:
-        """(B, V, K, 2) full-image pixels of the target points (shapes as `refine`)."""
+        """(B, V, K, 2) full-image pixels of the target points (shapes as `refine`), in the
+        dtype and on the device of `betas` (computed in float64 on the CPU)."""
         b, v = global_orient.shape[:2]
         f64 = torch.float64
+
+        def cpu(x: torch.Tensor) -> torch.Tensor:
+            return x.detach().to("cpu", f64)
+
         problem = Problem(
-            pose0=body_pose.to(f64), rot0=global_orient.to(f64),
-            t0=translation.to(f64), focal=focal.to(f64), center=principal_point.to(f64),
+            pose0=cpu(body_pose), rot0=cpu(global_orient),
+            t0=cpu(translation), focal=cpu(focal), center=cpu(principal_point),
             size=torch.ones(b, v, dtype=f64), target=torch.zeros(b, v, self.num_points, 2,
                                                                    dtype=f64),
             fit=torch.ones(b, v, dtype=f64),
         )  # fmt: skip
-        res = residuals(self.points, problem, self._zero_state(betas.to(f64), b, v))
-        return res.to(betas.dtype)
+        res = residuals(self.points, problem, self._zero_state(cpu(betas), b, v))
+        return res.to(betas.device, betas.dtype)
 
     @staticmethod
     def _zero_state(betas: torch.Tensor, b: int, v: int) -> State:
