@@ -94,6 +94,7 @@ def _load(state: ServiceState) -> None:
         body_model=s.smpl_file,
         network_config=s.network_config,
         device=s.device,
+        precision=s.precision,
         detector=s.detector,
         official_config=s.official_config,
     )
