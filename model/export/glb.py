@@ -187,9 +187,11 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
     tri = vertices[faces]  # (F, 3, 3)
     face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), |n| = 2 area
-    normals = np.zeros_like(vertices, dtype=np.float64)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], face_n)
+    # each face's normal added to its three corners: one weighted bincount per axis
+    corners = faces.reshape(-1)  # (3F,)
+    per_corner = np.repeat(face_n, 3, axis=0)  # (3F, 3), face f at rows 3f, 3f+1, 3f+2
+    normals = np.stack([np.bincount(corners, weights=per_corner[:, a], minlength=len(vertices))
+                        for a in range(3)], axis=1)
     norm = np.linalg.norm(normals, axis=1, keepdims=True)
     out: np.ndarray = np.where(norm > 1e-12, normals / np.maximum(norm, 1e-300),
                                np.array([0.0, 1.0, 0.0]))
