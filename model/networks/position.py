@@ -126,7 +126,11 @@ class MultiViewPositionEmbedding(nn.Module):
                 return cached
         weight = self._weight()
         table = sine_table(n_views, height, width, self.channels, self.temperature, weight.device)
-        result: torch.Tensor = self.adapter(table.to(weight.dtype))
+        # In the weights' dtype even under autocast (float16 / bfloat16 serving): the cached
+        # result must not depend on the precision of the call that filled the cache, and
+        # `forward` writes it into a buffer of the weights' dtype.
+        with torch.autocast(weight.device.type, enabled=False):
+            result: torch.Tensor = self.adapter(table.to(weight.dtype))
         if key is not None:
             if len(self._cache) >= _CACHE_SIZE:
                 self._cache.clear()
