@@ -27,6 +27,8 @@ float32 measured 0.93 mm (vertices), 0.17 deg (pose), 0.07 deg (orientation), 1.
 0.5 px.
 """
 
+import copy
+import dataclasses
 import json
 from collections.abc import Callable
 from typing import Any
@@ -37,7 +39,13 @@ import torch
 from PIL import Image
 
 from model.geometry.rotation import matrix_to_axis_angle
-from model.inference import ModelLoadError, Predictor, PreparedRequest, Reconstruction
+from model.inference import (
+    LoadedModel,
+    ModelLoadError,
+    Predictor,
+    PreparedRequest,
+    Reconstruction,
+)
 from tests.conftest import FIXTURES
 
 VIEWS = json.loads((FIXTURES / "service" / "synthetic_views.json").read_text())["views"]
@@ -53,6 +61,12 @@ TOLERANCES: dict[str, dict[str, float]] = {
 }
 REFINED_TOLERANCES = {"vertices_mm": 4.0, "pose_deg": 0.7, "orient_deg": 0.3,
                       "translation_rel": 5e-4, "keypoints_px": 0.5}  # bfloat16, refined
+
+
+def fresh(loaded: LoadedModel) -> LoadedModel:
+    """`loaded` with its own copy of the network: nothing cached by another precision's runs
+    (the position embedding is cached per view count)."""
+    return dataclasses.replace(loaded, network=copy.deepcopy(loaded.network))
 
 
 def _images() -> list[np.ndarray]:
@@ -158,7 +172,7 @@ def test_float32_is_the_plain_forward_pass_bit_for_bit(
 def test_lower_precision_is_within_tolerance_of_float32(
         demo: Predictor, requests: list[PreparedRequest], float32: list[Reconstruction],
         precision: str) -> None:
-    low = Predictor(demo.loaded, precision=precision)  # type: ignore[arg-type]
+    low = Predictor(fresh(demo.loaded), precision=precision)  # type: ignore[arg-type]
     net_calls: list[tuple[bool, torch.dtype]] = []
     body_calls: list[tuple[bool, torch.dtype]] = []
     undo = [_spy(low.network, net_calls), _spy(low.body, body_calls)]
@@ -186,7 +200,7 @@ def test_lower_precision_is_within_tolerance_of_float32(
 def test_the_response_schema_does_not_change(
         demo: Predictor, requests: list[PreparedRequest],
         float32: list[Reconstruction]) -> None:
-    low = Predictor(demo.loaded, precision="bfloat16").run(requests[-2:])
+    low = Predictor(fresh(demo.loaded), precision="bfloat16").run(requests[-2:])
     for a, b in zip(float32[-2:], low, strict=True):
         assert _structure(json.loads(json.dumps(a.to_dict()))) == _structure(
             json.loads(json.dumps(b.to_dict())))
@@ -197,7 +211,7 @@ def test_refined_bfloat16_is_within_tolerance_of_refined_float32(demo: Predictor
 
     _, keypoints = build_detectors("blazepose")
     f32 = Predictor(demo.loaded, keypoints=keypoints)
-    bf16 = Predictor(demo.loaded, keypoints=keypoints, precision="bfloat16")
+    bf16 = Predictor(fresh(demo.loaded), keypoints=keypoints, precision="bfloat16")
     images, boxes = _images(), _boxes()
     reqs = [f32.prepare([images[i] for i in s], [boxes[i] for i in s], refine=True)
             for s in ((0,), (0, 1), (0, 1, 2, 3))]
