@@ -77,6 +77,8 @@ class UHMRReplica:
 
     async def __del__(self) -> None:
         """After the lifespan's exit (which stops the batcher): make sure it is stopped."""
+        if not hasattr(self, "service_app"):  # the constructor failed
+            return
         state = self.state
         state.ready = False
         await state.batcher.stop()

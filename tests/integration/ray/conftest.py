@@ -10,12 +10,17 @@ its preference for replicas on its own node is turned off so that it routes by l
 the cluster started is stopped at the end by process id, whatever happened.
 """
 
+import builtins
+import os
 import re
 import shutil
+import signal
 import socket
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -80,7 +85,11 @@ def served_by_replica() -> dict[str, float]:
     for node in ray.nodes():
         if not node["Alive"]:
             continue
-        text = httpx.get(f"http://127.0.0.1:{node['MetricsExportPort']}/metrics", timeout=10).text
+        try:
+            text = httpx.get(f"http://127.0.0.1:{node['MetricsExportPort']}/metrics",
+                             timeout=10).text
+        except httpx.TransportError:  # the node's metrics agent is not up yet: ask again later
+            continue
         for labels, value in pattern.findall(text):
             tags = dict(re.findall(r'(\w+)="([^"]*)"', labels))
             if tags.get("route") == "/reconstruct":
@@ -111,24 +120,54 @@ def _stop(cluster: Any, procs: list[Any], temp_dir: str) -> None:
     shutil.rmtree(temp_dir, ignore_errors=True)
 
 
+@contextmanager
+def driver_state_restored() -> Iterator[None]:
+    """Undo what connecting a driver changes in this process, for the tests that run after.
+
+    ``ray.init`` replaces ``print`` (tqdm_ray's: it broke a later test that pickles ``print``)
+    and the SIGTERM handler, and sets ``PYTHONBREAKPOINT``; ``sys.excepthook`` is kept too.
+    (Importing ray sets its own excepthook and ``RAY_CLIENT_MODE=0``, both inert without a
+    driver; that happens at collection and stays.)
+    """
+    saved_print, saved_hook = builtins.print, sys.excepthook
+    saved_sigterm = signal.getsignal(signal.SIGTERM)
+    saved_env = dict(os.environ)
+    try:
+        yield
+    finally:
+        builtins.print, sys.excepthook = saved_print, saved_hook
+        if saved_sigterm is not None:
+            signal.signal(signal.SIGTERM, saved_sigterm)
+        for key in set(os.environ) - set(saved_env):
+            del os.environ[key]
+        os.environ.update(saved_env)
+
+
 @pytest.fixture(scope="module")
 def serve_cluster() -> Iterator[ServeCluster]:
     import psutil
+
+    temp_dir = tempfile.mkdtemp(prefix="uhmr-ray-")  # short: Ray puts unix sockets in it
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}  # other fixtures' servers stay
+    with driver_state_restored(), pytest.MonkeyPatch.context() as patch:
+        # Read by the proxy when it starts (the cluster's processes inherit this environment).
+        patch.setenv("RAY_SERVE_PROXY_PREFER_LOCAL_NODE_ROUTING", "0")
+        patch.setenv("RAY_TQDM_PATCH_PRINT", "0")  # keep this process's print
+        yield from _cluster(me, before, temp_dir)
+
+
+def _cluster(me: Any, before: set[int], temp_dir: str) -> Iterator[ServeCluster]:
+    """Start the cluster and the deployment; stop everything when the generator closes."""
     import ray
     from ray import serve
     from ray.cluster_utils import Cluster
 
     from service.ray_serve import UHMRDeployment
 
-    temp_dir = tempfile.mkdtemp(prefix="uhmr-ray-")  # short: Ray puts unix sockets in it
-    me = psutil.Process()
-    before = {p.pid for p in me.children(recursive=True)}  # other fixtures' servers stay
     cluster = None
     t0 = time.monotonic()
-    patch = pytest.MonkeyPatch()
     try:
-        # Read by the proxy when it starts (the cluster's processes inherit this environment).
-        patch.setenv("RAY_SERVE_PROXY_PREFER_LOCAL_NODE_ROUTING", "0")
         cluster = Cluster(initialize_head=True, shutdown_at_exit=True, head_node_args={
             "num_cpus": 2, "resources": {"uhmr_node_a": 1}, "temp_dir": temp_dir,
             "include_dashboard": True, "dashboard_port": free_port()})  # the state API
@@ -147,4 +186,3 @@ def serve_cluster() -> Iterator[ServeCluster]:
     finally:
         procs = [p for p in me.children(recursive=True) if p.pid not in before]
         _stop(cluster, procs, temp_dir)
-        patch.undo()

@@ -111,22 +111,26 @@ def test_two_replicas_on_two_nodes_answer_as_the_app_does(
     running = replicas()
     assert sorted(a.node_id for a in running) == sorted(serve_cluster.node_ids)
 
-    requests = REQUESTS * 2  # 16 concurrent requests of 1 to 4 views
-    answers = asyncio.run(send_all(serve_cluster.url, requests))
-    assert [r.status_code for r in answers] == [200] * len(requests)
-    for views, r in zip(requests, answers, strict=True):
-        assert_same(r.json(), reference[views], str(views))
-
     ids = {a.name.rsplit("#", 1)[1]: a.node_id for a in running}  # SERVE_REPLICA::app#dep#id
-    deadline = time.monotonic() + 30
-    while (served := served_by_replica()).keys() != ids.keys() or sum(served.values()) < len(
-            requests):
-        assert time.monotonic() < deadline, f"requests per replica: {served}, replicas {ids}"
-        time.sleep(1)
-    assert min(served.values()) > 0
+    requests = REQUESTS * 2  # 16 concurrent requests of 1 to 4 views
+    sent = 0
+    for _ in range(3):  # until both replicas have served (Serve picks by load, at random)
+        answers = asyncio.run(send_all(serve_cluster.url, requests))
+        assert [r.status_code for r in answers] == [200] * len(requests)
+        for views, r in zip(requests, answers, strict=True):
+            assert_same(r.json(), reference[views], str(views))
+        sent += len(requests)
+        deadline = time.monotonic() + 60  # the counters reach the metrics agents every few s
+        while sum((served := served_by_replica()).values()) < sent:
+            assert time.monotonic() < deadline, f"requests per replica: {served}, sent {sent}"
+            time.sleep(1)
+        if served.keys() == ids.keys() and min(served.values()) > 0:
+            break
+    assert served.keys() == ids.keys() and min(served.values()) > 0, (
+        f"requests per replica: {served}, replicas {ids}")
     FIGURES.append(("two replicas", f"cluster up and deployment ready in "
-                    f"{serve_cluster.started_s:.0f} s; {len(requests)} concurrent requests all "
-                    "200, equal to the in-process app; requests per replica: " + ", ".join(
+                    f"{serve_cluster.started_s:.0f} s; {sent} requests, {len(requests)} at a time, "
+                    "all 200, equal to the in-process app; requests per replica: " + ", ".join(
                         f"{int(n)} on node {ids[r][:8]}" for r, n in served.items())))
 
 
