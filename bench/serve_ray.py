@@ -53,7 +53,11 @@ def start_serve(port: int, temp_dir: str) -> str:
     import ray
     from ray import serve
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=temp_dir)
+    # Ray's default root (also where a new instance's address is written): ours, not the
+    # machine's shared /tmp/ray.
+    os.environ["RAY_TMPDIR"] = temp_dir
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             _temp_dir=os.path.join(temp_dir, "ray"))
     serve.start(proxy_location="HeadOnly", http_options={"host": "127.0.0.1", "port": port})
     return f"http://127.0.0.1:{port}"
 

@@ -97,7 +97,7 @@ def served_by_replica() -> dict[str, float]:
     return counts
 
 
-def _stop(cluster: Any, procs: list[Any], temp_dir: str) -> None:
+def _stop(cluster: Any, procs: list[Any]) -> None:
     """Serve, the driver's connection, the cluster; then any process left, by its pid."""
     import psutil
     import ray
@@ -117,7 +117,6 @@ def _stop(cluster: Any, procs: list[Any], temp_dir: str) -> None:
         except psutil.NoSuchProcess:
             pass
     psutil.wait_procs(alive, timeout=10)
-    shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 @contextmanager
@@ -154,7 +153,13 @@ def serve_cluster() -> Iterator[ServeCluster]:
         # Read by the proxy when it starts (the cluster's processes inherit this environment).
         patch.setenv("RAY_SERVE_PROXY_PREFER_LOCAL_NODE_ROUTING", "0")
         patch.setenv("RAY_TQDM_PATCH_PRINT", "0")  # keep this process's print
-        yield from _cluster(me, before, temp_dir)
+        # Ray's default root, where the harness also writes the cluster's address for
+        # `ray.init("auto")`: ours, not the machine's shared /tmp/ray (which may not exist).
+        patch.setenv("RAY_TMPDIR", temp_dir)
+        try:
+            yield from _cluster(me, before, os.path.join(temp_dir, "ray"))
+        finally:
+            shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 def _cluster(me: Any, before: set[int], temp_dir: str) -> Iterator[ServeCluster]:
@@ -167,6 +172,7 @@ def _cluster(me: Any, before: set[int], temp_dir: str) -> Iterator[ServeCluster]
 
     cluster = None
     t0 = time.monotonic()
+    os.makedirs(temp_dir)
     try:
         cluster = Cluster(initialize_head=True, shutdown_at_exit=True, head_node_args={
             "num_cpus": 2, "resources": {"uhmr_node_a": 1}, "temp_dir": temp_dir,
@@ -185,4 +191,4 @@ def _cluster(me: Any, before: set[int], temp_dir: str) -> Iterator[ServeCluster]
         yield ServeCluster(f"http://127.0.0.1:{port}", nodes, time.monotonic() - t0, cluster)
     finally:
         procs = [p for p in me.children(recursive=True) if p.pid not in before]
-        _stop(cluster, procs, temp_dir)
+        _stop(cluster, procs)
