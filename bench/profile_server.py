@@ -214,6 +214,9 @@ def main() -> int:
     parser.add_argument("--refine", choices=("none", "keypoints"), default="none")
     parser.add_argument("--repeats", type=int, default=20, help="batches of the reference")
     parser.add_argument("--label", default="", help="a name for this run in the table")
+    parser.add_argument("--code", type=Path, default=ROOT,
+                        help="the checkout the server runs (e.g. a git worktree of an earlier "
+                             "commit); the reference always runs this one")
     parser.add_argument("--raw", type=Path, default=None, help="keep py-spy's stacks here")
     parser.add_argument("--out", type=Path, default=None, help="append the Markdown here")
     args = parser.parse_args()
@@ -224,7 +227,7 @@ def main() -> int:
         extra["UHMR_DETECTOR"] = "blazepose"
     load_before = os.getloadavg()
     port = free_port()
-    proc = start_server("on", port, extra)
+    proc = start_server("on", port, extra, args.code.resolve())
     try:
         with tempfile.TemporaryDirectory() as tmp:
             raw = Path(tmp) / "raw.txt"
@@ -244,6 +247,7 @@ def main() -> int:
         f"### {args.label or shape.describe()}",
         "",
         "Command: `" + " ".join(["nice", ".venv/bin/python", *sys.argv]) + "`.",
+        *([f"Server code: {args.code}."] if args.code.resolve() != ROOT else []),
         f"Machine: {machine()}; torch threads {args.torch_threads}; load average before "
         f"{load_before[0]:.1f}, after {os.getloadavg()[0]:.1f}.",
         f"Load: {args.clients} closed-loop clients, batching on, {shape.describe()}; "

@@ -31,6 +31,7 @@ from typing import Literal
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.asgi import app_path
 from service.errors import ServiceError, error_body
 from service.metrics import Metrics
 
@@ -280,7 +281,7 @@ class AdmissionMiddleware:
         self.path = path
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] != self.path:
+        if scope["type"] != "http" or app_path(scope) != self.path:
             await self.app(scope, receive, send)
             return
         arrived = time.monotonic()

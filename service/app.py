@@ -26,6 +26,7 @@ from starlette.middleware.cors import CORSMiddleware  # noqa: E402
 from starlette.types import ASGIApp, Message, Receive, Scope, Send  # noqa: E402
 
 from service.admission import Admission, AdmissionMiddleware  # noqa: E402
+from service.asgi import app_path
 from service.batching import Batcher  # noqa: E402
 from service.errors import REQUEST_ID_HEADER, RequestId, install_error_handlers  # noqa: E402
 from service.limits import BodySizeLimit  # noqa: E402
@@ -45,7 +46,7 @@ class RequestCounter:
         self.metrics = metrics
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] != "/reconstruct":
+        if scope["type"] != "http" or app_path(scope) != "/reconstruct":
             await self.app(scope, receive, send)
             return
 
@@ -71,7 +72,7 @@ class ArrivalTracker:
         self.batcher = batcher
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] != "/reconstruct":
+        if scope["type"] != "http" or app_path(scope) != "/reconstruct":
             await self.app(scope, receive, send)
             return
         with self.batcher.arriving() as arrival:

@@ -11,6 +11,7 @@ from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.asgi import app_path
 from service.errors import error_body
 
 
@@ -42,7 +43,7 @@ class BodySizeLimit:
         await send({"type": "http.response.body", "body": body})
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or not scope["path"].startswith(self.paths):
+        if scope["type"] != "http" or not app_path(scope).startswith(self.paths):
             await self.app(scope, receive, send)
             return
         for name, value in scope.get("headers", []):

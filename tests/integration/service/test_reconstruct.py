@@ -4,17 +4,20 @@ import asyncio
 import base64
 import json
 import re
+from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
 import pytest
 
 from model.export.glb import read_glb
+from service.app import create_app
 from service.schemas import ReconstructResponse
 from tests.conftest import FIXTURES
 from tests.integration.glb_validation import validate_glb
-from tests.integration.service.conftest import API_KEY
-from tests.integration.service.support import assert_validated_layout, person_image
+from tests.integration.service.conftest import API_KEY, tiny_settings
+from tests.integration.service.support import assert_validated_layout, live_server, person_image
 
 W, H = 160, 200
 RENDERS = FIXTURES / "service"  # views rendered by the project's synthetic renderer
@@ -146,3 +149,22 @@ def test_health_ready_info_docs(server: str, client: httpx.Client) -> None:
     assert "model/gltf-binary" in post["responses"]["200"]["content"]
     example = spec["components"]["schemas"]["ReconstructResponse"]["example"]
     ReconstructResponse.model_validate(example)
+
+
+def test_the_app_serves_under_a_route_prefix(tiny_body: Path) -> None:
+    """Mounted at a prefix (Ray Serve's route_prefix, a proxy's path), scope["path"] carries it
+    and root_path names it: the middlewares guarding /reconstruct must still see the request."""
+    app = create_app(tiny_settings(tiny_body))
+
+    async def mounted(scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            scope = dict(scope, root_path="/uhmr", path="/uhmr" + scope["path"])
+        await app(scope, receive, send)
+
+    with live_server(mounted) as url:
+        r = httpx.post(url + "/reconstruct", files=_files(2), params={"mesh": "none"},
+                       timeout=60)
+        assert r.status_code == 200, r.text
+        assert "X-Request-ID" in r.headers
+        metrics = httpx.get(url + "/metrics", timeout=10).text
+    assert 'uhmr_requests_total{status="200"} 1.0' in metrics  # counted by RequestCounter
