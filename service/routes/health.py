@@ -55,7 +55,7 @@ async def info(request: Request) -> InfoResponse:
     }
     batching: dict[str, object] = {
         "max_batch_views": s.max_batch_views, "max_batch_delay_ms": s.max_batch_delay_ms,
-        "max_queued_views": s.max_queued_views, "device": s.device,
+        "max_queued_views": s.max_queued_views, "device": s.device, "precision": s.precision,
     }
     warning = model.get("warning")
     return InfoResponse(
