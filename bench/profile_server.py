@@ -217,11 +217,21 @@ def main() -> int:
     parser.add_argument("--code", type=Path, default=ROOT,
                         help="the checkout the server runs (e.g. a git worktree of an earlier "
                              "commit); the reference always runs this one")
+    parser.add_argument("--reference-only", default=None, metavar="VIEWS,VIEWS",
+                        help="no server: the in-process forward pass at these batch sizes "
+                             "(1 = one request per pass, as batching off)")
     parser.add_argument("--raw", type=Path, default=None, help="keep py-spy's stacks here")
     parser.add_argument("--out", type=Path, default=None, help="append the Markdown here")
     args = parser.parse_args()
     shape = Shape(boxes=args.boxes == "on", mesh=args.mesh, refine=args.refine)
     pool, source = render_pool(args.samples, 0, (640, 480))
+    if args.reference_only is not None:
+        print(f"Machine: {machine()}; torch threads {args.torch_threads}; {source}.")
+        for target in (float(v) for v in args.reference_only.split(",")):
+            ref = forward_reference(pool, target, shape, args.torch_threads, args.repeats)
+            print(f"- batches of {ref['batch_views']:.1f} views: network {ref['network']:.2f} "
+                  f"CPU ms per view, `Predictor.run` {ref['run']:.2f}")
+        return 0
     extra = {"UHMR_TORCH_THREADS": str(args.torch_threads)}
     if not shape.boxes or shape.refine != "none":
         extra["UHMR_DETECTOR"] = "blazepose"
