@@ -269,6 +269,9 @@ def main() -> None:
     parser.add_argument("roots", nargs="+", help="synthetic sets made with --full-images")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/keypoints.md")
     parser.add_argument("--timing-views", type=int, default=40)
+    parser.add_argument("--refine-passes", type=int, default=KeypointConfig().refine_passes,
+                        help="extra landmark passes (KeypointConfig.refine_passes), to weigh a "
+                             "pass's accuracy against its cost")
     parser.add_argument("--timing-only", action="store_true",
                         help="rerun the timing of the last set only and replace that section "
                              "of --out (for a quieter machine)")
@@ -281,8 +284,10 @@ def main() -> None:
         print(args.out.read_text())
         return
     body = load_default_body()
-    model, hog = BlazePose(), HogPersonDetector()
+    model = BlazePose(KeypointConfig(refine_passes=args.refine_passes))
+    hog = HogPersonDetector()
     lines = ["# BlazePose keypoints on synthetic renders, and against HOG", "",
+             f"Extra landmark passes (refine_passes): {args.refine_passes}.", "",
              f"Machine: {cpu_name()}, {os.cpu_count()} logical CPUs, {platform.system()} "
              f"{platform.release()}. Load average at the start: "
              + " / ".join(f"{x:.1f}" for x in os.getloadavg()) + " (the machine is shared).",
