@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.machine import cpu_name  # noqa: E402
+from bench.model_cost import random_model  # noqa: E402
 from model.config import UHMRConfig, official_resnet50_config, official_vit_huge_config  # noqa: E402
 from model.networks.uhmr import UHMR  # noqa: E402
 
@@ -64,25 +65,14 @@ class Timing:
 
 
 def build(config: UHMRConfig, device: torch.device, channels_last: bool) -> UHMR:
-    """Random weights (normal, std 0.02; BatchNorm as initialised), no slow initialisers."""
-    with torch.device("meta"):
-        model = UHMR(config)
-    model = model.to_empty(device=device)
-    with torch.no_grad():
-        for name, value in model.state_dict().items():
-            if not value.is_floating_point():
-                value.zero_()
-            elif name.endswith("running_var"):
-                value.fill_(1.0)
-            elif name.endswith("running_mean"):
-                value.zero_()
-            else:
-                value.normal_(0.0, 0.02)
-        if channels_last:  # as the Predictor stores them
+    """`bench.model_cost.random_model` on `device`, conv weights channels-last if asked."""
+    model = random_model(config, device)
+    if channels_last:  # as the Predictor stores them
+        with torch.no_grad():
             for param in model.parameters():
                 if param.dim() == 4:
                     param.data = param.data.contiguous(memory_format=torch.channels_last)
-    return model.eval()
+    return model
 
 
 def _sync(device: torch.device) -> None:

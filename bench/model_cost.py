@@ -66,17 +66,20 @@ def _machine() -> str:
     return f"{cpu_name()}, {torch.get_num_threads()} torch thread(s), torch {torch.__version__}"
 
 
-def _build(config: UHMRConfig) -> UHMR:
-    """A model with random weights, without slow initialisers (ViT-H has 630M parameters)."""
+def random_model(config: UHMRConfig, device: torch.device | str = "cpu") -> UHMR:
+    """A model with random weights (normal, std 0.02; BatchNorm statistics as initialised),
+    without slow initialisers (ViT-H has 630M parameters), in eval mode on `device`."""
     with torch.device("meta"):
         model = UHMR(config)
-    model = model.to_empty(device="cpu")
+    model = model.to_empty(device=device)
     with torch.no_grad():
         for name, value in model.state_dict().items():
             if not value.is_floating_point():
                 value.zero_()
             elif name.endswith("running_var"):
                 value.fill_(1.0)
+            elif name.endswith("running_mean"):
+                value.zero_()
             else:
                 value.normal_(0.0, 0.02)
     return model.eval()
@@ -101,7 +104,7 @@ def _median_ms(fn: Callable[[], object], repeats: int) -> float:
 
 
 def measure(name: str, config: UHMRConfig, repeats: int, max_images: int) -> Cost:
-    model = _build(config)
+    model = random_model(config)
     s = config.image_size
     start, stop = vit_crop_columns(s) if config.backbone.kind == "vit" else (0, s)
     with torch.device("meta"):

@@ -65,8 +65,8 @@ def start_serve(port: int, temp_dir: str) -> str:
 def deploy(replicas: int, env: dict[str, str]) -> None:
     """Deploy (or rescale) the service with `replicas` replicas; return once they all serve.
 
-    One app at route prefix / (the app's middlewares match paths from the root, so it cannot
-    sit under a prefix): serve-1 and serve-2 are the same deployment, rescaled in place.
+    One app at route prefix /, as in deploy/ray/serve_config.yaml: serve-1 and serve-2 are the
+    same deployment, rescaled in place.
     """
     from ray import serve
 
