@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, File, Form, Header, Query, Request, Uplo
 from fastapi.responses import Response
 
 from service.admission import Expired, Ticket
-from service.batching import BatcherClosed, BatchFailed, DeadlineExceeded
+from service.batching import BatcherClosed, BatchFailed, BatchInfo, DeadlineExceeded
 from service.errors import ServiceError
 from service.images import parse_boxes, view_error
 from service.schemas import ErrorResponse, ReconstructResponse
@@ -101,18 +101,24 @@ def encode_response(body: dict[str, Any]) -> bytes:
     return orjson.dumps(without_none(body))
 
 
-def _respond(rec: "Reconstruction", want_glb: bool, mesh: str,
-             extra: dict[str, Any]) -> bytes:
-    """The answer's bytes, off the event loop: the GLB itself, or the JSON with `extra`."""
+def _respond(rec: "Reconstruction", want_glb: bool, mesh: str, start: float, info: BatchInfo,
+             model: dict[str, Any]) -> tuple[bytes, dict[str, float]]:
+    """The answer's bytes, off the event loop: the GLB itself, or the JSON; and the timing,
+    whose total (from `start`) includes building the result and the GLB."""
     from model.export.glb import reconstruction_glb
 
     glb = reconstruction_glb(rec) if (want_glb or mesh == "glb") else None
-    if want_glb and glb is not None:
-        return glb
-    body = rec.to_dict()
+    body = None if want_glb else rec.to_dict()
+    timing = {"queue_ms": info.queue_s * 1000.0, "inference_ms": info.compute_s * 1000.0,
+              "total_ms": (time.monotonic() - start) * 1000.0}
+    if body is None:
+        assert glb is not None
+        return glb, timing
     body["mesh_glb_base64"] = base64.b64encode(glb).decode() if glb is not None else None
-    body.update(extra)
-    return encode_response(body)
+    body["timing"] = timing
+    body["batch"] = {"requests": info.batch_requests, "views": info.batch_views}
+    body["model"] = model
+    return encode_response(body), timing
 
 
 @router.post(
@@ -214,17 +220,11 @@ async def reconstruct(
 
     ticket.admission.observe("compute", info.compute_s, info.batch_views)
     ticket.move("responding")
-    timing = {"queue_ms": info.queue_s * 1000.0, "inference_ms": info.compute_s * 1000.0,
-              "total_ms": (time.monotonic() - start) * 1000.0}
-    extra = {
-        "timing": timing,
-        "batch": {"requests": info.batch_requests, "views": info.batch_views},
-        "model": {"weights": state.model_info.get("weights"),
-                  "random_weights": bool(state.model_info.get("random_weights")),
-                  "trained_on": state.model_info.get("trained_on")},
-    }
-    content = await loop.run_in_executor(state.prepare_pool, _respond, rec, want_glb, mesh,
-                                         extra)
+    model = {"weights": state.model_info.get("weights"),
+             "random_weights": bool(state.model_info.get("random_weights")),
+             "trained_on": state.model_info.get("trained_on")}
+    content, timing = await loop.run_in_executor(state.prepare_pool, _respond, rec, want_glb,
+                                                 mesh, start, info, model)
     state.metrics.request_seconds.observe(timing["total_ms"] / 1000.0)
     if want_glb:
         headers = {
