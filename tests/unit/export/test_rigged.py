@@ -113,11 +113,12 @@ def test_the_rest_mesh_is_the_shaped_t_pose_without_pose_correctives() -> None:
 def test_gltf_skinning_of_the_file_reproduces_the_served_vertices(body: SMPL) -> None:
     # Measured here (default body: no posedirs, so only the 4 influences cost anything; 12
     # poses of the synthetic prior with random betas, seed 2024, none of them fitted on): the
-    # skinned file lies within 7.8 mm of the served vertices at its worst vertex in its worst
-    # pose, 3.9 mm at the worst vertex of the median pose, 0.018 mm on average over all
-    # vertices; the 4 largest weights renormalised give 15.6 mm and 12.1 mm. The worst
-    # vertices are at the collar, weighted to 5-7 joints, with an arm raised. Over 100 poses:
-    # bench/results/export.md.
+    # skinned file lies within 6.4 mm of the served vertices at its worst vertex in its worst
+    # pose, 3.6 mm at the worst vertex of the median pose, 0.017 mm on average over all
+    # vertices; the 4 largest weights renormalised give 15.6 mm and 12.1 mm (the fit of the
+    # 7 largest weights alone, before the tree's neighbours were candidates: 7.8 mm). The
+    # worst vertices are at the collar, weighted to 5-7 joints, with an arm raised. Over 100
+    # poses, and the bound no 4 influences beat: bench/results/export.md.
     rng = np.random.default_rng(2024)  # poses the influences were not fitted on
     worst, fitted_worst, plain_worst = 0.0, [], []
     for _ in range(12):
@@ -137,8 +138,8 @@ def test_gltf_skinning_of_the_file_reproduces_the_served_vertices(body: SMPL) ->
         plain = skin_rig(body_rig(body, rec.betas, fitted=False), rec.body_pose)
         plain_worst.append(np.linalg.norm(plain - rec.vertices, axis=1).max())
     # ...and the rig the served body to within the figures above
-    assert worst < 9e-3
-    assert np.median(fitted_worst) < 5e-3
+    assert worst < 7e-3
+    assert np.median(fitted_worst) < 4.5e-3
     assert np.median(fitted_worst) < 0.5 * np.median(plain_worst)
 
 
@@ -149,8 +150,12 @@ def test_fitted_influences_are_4_normalised_weights_of_the_vertex_own_joints(
     assert joints.shape == weights.shape == (body.num_vertices, 4)
     np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-12)
     assert (weights >= 0).all()
-    rows = np.arange(len(joints))[:, None]
-    assert (full[rows, joints][weights > 0] > 0).all()  # only joints the vertex had
+    parents = np.array(SMPL_PARENTS)
+    for vertex, slot in zip(*np.nonzero(weights > 0), strict=True):  # the vertex's own joints
+        own = np.nonzero(full[vertex] > 0)[0]  # or a parent or child of one of them
+        joint = joints[vertex, slot]
+        assert joint in own or parents[joint] in own or (parents[own] == joint).any()
+    assert (full[np.arange(len(joints))[:, None], joints][weights > 0] == 0).any()  # some do
     few = (full > 0).sum(axis=1) <= 4  # nothing to drop: the weights are kept exactly
     plain_joints, plain_weights = top_influences(full)
     np.testing.assert_array_equal(joints[few], plain_joints[few])
