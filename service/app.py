@@ -62,8 +62,8 @@ def _load(state: ServiceState) -> None:
 
 
 def _warm_up_exports(body: object) -> None:
-    """Fit the rigged GLB's skin influences once now (about a second of CPU for the default
-    body; `model.export.influences` caches them per body), not in the first rigged request."""
+    """Fit the rigged GLB's skin influences once now (1-2 s of CPU for the default body;
+    `model.export.influences` caches them per body), not in the first rigged request."""
     from model.body.smpl import SMPL
     from model.export.influences import fitted_influences
 

@@ -72,8 +72,9 @@ async def viewer(request: Request) -> HTMLResponse:
     s = get_state(request).settings
     # What the page must know before its first call: how many views, whether it needs a key.
     config = {"max_views": s.max_views, "api_key_required": bool(s.api_keys),
-              "max_file_bytes": s.max_file_bytes}
-    # "</" cannot occur in this JSON (numbers and booleans), so it cannot close the script.
+              "max_file_bytes": s.max_file_bytes, "refine": s.refine}
+    # "</" cannot occur in this JSON (numbers, booleans and a RefineMode), so it cannot close
+    # the script.
     html = _index_template().replace(CONFIG_MARKER, json.dumps(config))
     return HTMLResponse(html, headers={"Cache-Control": "no-cache"})
 

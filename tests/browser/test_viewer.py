@@ -120,10 +120,10 @@ def test_three_views_give_a_body_three_frusta_and_overlays(
     p.wait_for_function("window.__uhmrViewer.trueDistance === true")
     assert p.evaluate("window.__uhmrViewer.frusta") == 3
 
-    # Timing, batch and both downloads are there.
+    # Timing, batch and the downloads are there (the files: test_viewer_requests.py).
     stats = p.locator("#stats").inner_text()
     assert "inference" in stats and "batch" in stats
-    assert p.get_attribute("#dl-glb", "href").startswith("blob:")
+    assert p.is_enabled("#dl-glb") and p.is_enabled("#dl-npz")
     assert p.get_attribute("#dl-json", "href").startswith("blob:")
     _loopback_only(log)
     assert log.errors == []

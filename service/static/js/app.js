@@ -1,6 +1,9 @@
 // The viewer: choose or drop 1..UHMR_MAX_VIEWS photos, optionally draw a box on each, send them
 // to POST /reconstruct, then show the body in 3D with a frustum per view and each photo with
-// the body drawn over it. Everything is served by the service itself; no CDN, no build step.
+// the body drawn over it. The refine and keypoints toggles are the request's query; a 429 is
+// sent again after its Retry-After (MAX_ATTEMPTS in all); the rigged GLB and the .npz are the
+// shown request sent again with their Accept. Everything is served by the service itself; no
+// CDN, no build step.
 // `window.__uhmrViewer` mirrors the page's state for tests and for people poking at it.
 
 import { Color } from "three";
@@ -13,15 +16,23 @@ const PALETTE = ["#4aa3ff", "#ff7a45", "#52c41a", "#d46bff", "#ffd23f", "#13c2c2
   "#a0d911"];
 const MESH_RGB = [150, 190, 255];
 const MIN_BOX_PX = 16; // the service's smallest box side
+const MAX_ATTEMPTS = 4; // a request the service answers 429 is sent at most this many times
+const MAX_WAIT_S = 30; // the longest Retry-After the page waits out before sending again
+const FILES = { // the downloads the service makes on request (POST /reconstruct, Accept)
+  glb: { accept: "model/gltf-binary", name: "body_rigged.glb", label: "Download rigged GLB" },
+  npz: { accept: "application/x-npz", name: "smpl.npz", label: "Download SMPL .npz" },
+};
 
 const $ = (id) => document.getElementById(id);
-const viewer = { status: "idle", views: 0, frusta: 0, overlays: [], error: null, result: null };
+const viewer = { status: "idle", views: 0, frusta: 0, overlays: [], error: null, result: null,
+  waits: [], downloads: [] };
 window.__uhmrViewer = viewer;
 
 const views = []; // { file, bitmap, box: [x1, y1, x2, y2] | null, canvas }
 let scene = null;
 let lastResult = null;
 let lastBitmaps = [];
+let lastRequest = null; // what the shown result was asked with: the downloads send it again
 let downloadUrls = [];
 
 function color(i) { return PALETTE[i % PALETTE.length]; }
@@ -154,19 +165,85 @@ function authHeaders() {
   return key ? { Authorization: `Bearer ${key}` } : {};
 }
 
-function send() {
+// What a request asks for: the views' files and boxes as they are now, and the options.
+function snapshotRequest() {
+  const params = new URLSearchParams({ refine: $("opt-refine").checked ? "keypoints" : "none" });
+  if ($("opt-keypoints").checked) params.set("keypoints", "true");
+  return { files: views.map((v) => v.file), boxes: views.some((v) => v.box)
+    ? JSON.stringify(views.map((v) => v.box)) : null, query: params.toString() };
+}
+
+// One POST /reconstruct; resolves (never rejects) with the status, the body, Retry-After.
+function postOnce(request, accept, responseType, onUpload) {
+  const form = new FormData();
+  request.files.forEach((file) => form.append("images", file, file.name));
+  if (request.boxes) form.append("boxes", request.boxes);
+  const xhr = new XMLHttpRequest();
+  xhr.open("POST", `reconstruct?${request.query}`);
+  for (const [k, val] of Object.entries(authHeaders())) xhr.setRequestHeader(k, val);
+  xhr.setRequestHeader("Accept", accept);
+  xhr.responseType = responseType;
+  if (onUpload) {
+    xhr.upload.onprogress = (e) => { if (e.lengthComputable) onUpload(e.loaded / e.total); };
+    xhr.upload.onload = () => onUpload(1);
+  }
+  return new Promise((resolve) => {
+    xhr.onerror = () => resolve({ status: 0, body: null, retryAfter: null, type: null });
+    xhr.onload = () => resolve({ status: xhr.status, body: xhr.response,
+      retryAfter: xhr.getResponseHeader("Retry-After"),
+      type: xhr.getResponseHeader("Content-Type") });
+    xhr.send(form);
+  });
+}
+
+// Seconds to wait from a Retry-After header (seconds or an HTTP date), within [0, MAX_WAIT_S].
+function retryAfterSeconds(header) {
+  const seconds = header === null ? NaN : Number(header);
+  const wait = Number.isFinite(seconds) ? seconds
+    : (Date.parse(header) - Date.now()) / 1000;
+  return Math.min(Math.max(Number.isFinite(wait) ? wait : 1, 0), MAX_WAIT_S);
+}
+
+// Sends `request` until it is answered with anything but 429 or MAX_ATTEMPTS were made,
+// waiting out each 429's Retry-After and saying so through `show(text)`.
+async function postWithRetry(request, accept, responseType, show, onUpload) {
+  for (let attempt = 1; ; attempt++) {
+    const answer = await postOnce(request, accept, responseType, onUpload);
+    if (answer.status !== 429 || attempt >= MAX_ATTEMPTS) return { ...answer, attempt };
+    const wait = retryAfterSeconds(answer.retryAfter);
+    viewer.waits.push(wait);
+    const until = performance.now() + wait * 1000;
+    for (let left = wait; left > 0; left = (until - performance.now()) / 1000) {
+      show(`the service is busy (429): sending again in ${Math.ceil(left)} s ` +
+        `(attempt ${attempt + 1} of ${MAX_ATTEMPTS})`);
+      await new Promise((ok) => setTimeout(ok, Math.min(left * 1000, 250)));
+    }
+  }
+}
+
+// The service's error from an answer that is not a 200 (JSON or a Blob of JSON).
+async function errorOf(answer) {
+  let body = answer.body;
+  if (body instanceof Blob) {
+    try { body = JSON.parse(await body.text()); } catch { body = null; }
+  }
+  if (answer.status === 0) {
+    return { code: "network_error", message: "the service could not be reached", field: null };
+  }
+  const tried = answer.attempt > 1 ? ` (sent ${answer.attempt} times)` : "";
+  if (body && body.error) {
+    return { ...body.error, message: body.error.message + tried, status: answer.status };
+  }
+  return { code: `http_${answer.status}`, message: `the service answered ${answer.status}${tried}`,
+    field: null, status: answer.status };
+}
+
+async function send() {
   if (!views.length) return;
   hideError();
   setStatus("sending");
   renderViews();
-  const form = new FormData();
-  for (const v of views) form.append("images", v.file, v.file.name);
-  if (views.some((v) => v.box)) form.append("boxes", JSON.stringify(views.map((v) => v.box)));
-  const xhr = new XMLHttpRequest();
-  xhr.open("POST", "reconstruct");
-  for (const [k, val] of Object.entries(authHeaders())) xhr.setRequestHeader(k, val);
-  xhr.setRequestHeader("Accept", "application/json");
-  xhr.responseType = "json";
+  const request = snapshotRequest();
   const started = performance.now();
   let timer = null;
   const progress = (fraction, text) => {
@@ -175,34 +252,56 @@ function send() {
     else $("progress-bar").value = fraction;
     $("progress-text").textContent = text;
   };
-  xhr.upload.onprogress = (e) => {
-    if (e.lengthComputable) progress(e.loaded / e.total,
-      `uploading ${Math.round(100 * e.loaded / e.total)}%`);
-  };
-  xhr.upload.onload = () => {
+  const onUpload = (fraction) => {
+    clearInterval(timer);
+    if (fraction < 1) { progress(fraction, `uploading ${Math.round(100 * fraction)}%`); return; }
+    const since = performance.now();
     timer = setInterval(() => progress(null, `reconstructing… ${
-      ((performance.now() - started) / 1000).toFixed(1)} s`), 100);
+      ((performance.now() - since) / 1000).toFixed(1)} s`), 100);
   };
   progress(0, "uploading");
-  const done = () => { clearInterval(timer); $("progress").hidden = true; };
-  xhr.onerror = () => {
-    done();
-    fail({ code: "network_error", message: "the service could not be reached", field: null });
-  };
-  xhr.onload = () => {
-    done();
-    const body = xhr.response;
-    if (xhr.status === 200 && body && body.views) {
-      showResult(body, performance.now() - started).catch((e) =>
-        fail({ code: "viewer_error", message: String(e), field: null }));
-    } else if (body && body.error) {
-      fail({ ...body.error, status: xhr.status });
-    } else {
-      fail({ code: `http_${xhr.status}`, message: `the service answered ${xhr.status}`,
-        field: null, status: xhr.status });
-    }
-  };
-  xhr.send(form);
+  const answer = await postWithRetry(request, "application/json", "json",
+    (text) => { clearInterval(timer); progress(null, text); }, onUpload);
+  clearInterval(timer);
+  $("progress").hidden = true;
+  if (answer.status === 200 && answer.body && answer.body.views) {
+    lastRequest = request;
+    showResult(answer.body, performance.now() - started).catch((e) =>
+      fail({ code: "viewer_error", message: String(e), field: null }));
+  } else {
+    fail(await errorOf(answer));
+  }
+}
+
+// A download the service makes: the last result's request sent again with the file's Accept.
+async function download(kind) {
+  const file = FILES[kind];
+  const btn = $(`dl-${kind}`);
+  if (!lastRequest || btn.disabled) return;
+  btn.disabled = true;
+  const status = $("dl-status");
+  status.textContent = `preparing ${file.name}…`;
+  const answer = await postWithRetry(lastRequest, file.accept, "blob",
+    (text) => { status.textContent = text; });
+  btn.disabled = false;
+  const entry = { kind, accept: file.accept, status: answer.status, type: answer.type,
+    bytes: answer.body instanceof Blob ? answer.body.size : 0 };
+  if (answer.status !== 200) {
+    const error = await errorOf(answer);
+    status.textContent = `${file.name}: ${error.status || ""} ${error.code}: ${error.message}`;
+    viewer.downloads.push({ ...entry, error: error.code });
+    return;
+  }
+  const url = URL.createObjectURL(answer.body);
+  const link = document.createElement("a");
+  link.href = url;
+  link.download = file.name;
+  document.body.append(link);
+  link.click();
+  link.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 60_000);
+  status.textContent = `${file.name}: ${(answer.body.size / 1024).toFixed(0)} KiB`;
+  viewer.downloads.push(entry);
 }
 
 function fail(error) {
@@ -315,18 +414,12 @@ function showRefinement(ref) {
 function setDownloads(body) {
   for (const url of downloadUrls) URL.revokeObjectURL(url);
   downloadUrls = [];
-  const { mesh_glb_base64: glb, ...params } = body;
+  const { mesh_glb_base64: _glb, ...params } = body; // the JSON without the base64 mesh
   const json = new Blob([JSON.stringify(params, null, 2)], { type: "application/json" });
   const jsonUrl = URL.createObjectURL(json);
   $("dl-json").href = jsonUrl;
   downloadUrls.push(jsonUrl);
-  $("dl-glb").hidden = !glb;
-  if (glb) {
-    const url = URL.createObjectURL(new Blob([base64ToArrayBuffer(glb)],
-      { type: "model/gltf-binary" }));
-    $("dl-glb").href = url;
-    downloadUrls.push(url);
-  }
+  $("dl-status").textContent = "";
 }
 
 // ---- the service's own description ----------------------------------------------------------
@@ -365,6 +458,11 @@ function init() {
     addFiles(e.dataTransfer.files);
   });
   $("send").addEventListener("click", send);
+  $("opt-refine").checked = config.refine === "keypoints"; // the service's default
+  for (const kind of Object.keys(FILES)) {
+    $(`dl-${kind}`).textContent = FILES[kind].label;
+    $(`dl-${kind}`).addEventListener("click", () => download(kind));
+  }
   $("clear").addEventListener("click", () => { views.length = 0; hideError(); renderViews(); });
   $("api-key").addEventListener("change", loadInfo);
   $("true-distance").addEventListener("change", () => {
