@@ -80,8 +80,9 @@ def _floor(body: object, recs: list, vertex: int, rounds: int = 150  # type: ign
 
     import torch
 
+    from model.body.joints import SMPL_PARENTS
     from model.body.lbs import rigid_transforms
-    from model.export.rigged import _parents, body_rig
+    from model.export.rigged import body_rig
 
     ys, ts = [], []
     for rec in recs:
@@ -90,7 +91,7 @@ def _floor(body: object, recs: list, vertex: int, rounds: int = 150  # type: ign
         with torch.no_grad():
             _, a = rigid_transforms(torch.from_numpy(rot)[None],
                                     torch.from_numpy(rig.rest_joints)[None],
-                                    torch.tensor(_parents(), dtype=torch.int64))
+                                    torch.tensor(SMPL_PARENTS, dtype=torch.int64))
         ys.append(a[0, :, :3].numpy() @ np.append(rig.rest_vertices[vertex], 1.0))  # (24, 3)
         ts.append(np.asarray(rec.vertices[vertex], dtype=np.float64))
     y, t = np.stack(ys, axis=1), np.stack(ts)  # (24, P, 3), (P, 3)
