@@ -292,6 +292,9 @@ class RigConfig:
     image_size: tuple[int, int] = (1000, 1000)  # full image (W, H), pixels
     principal_jitter_px: float = 8.0  # std of the principal point around the image centre
     fit_tries: int = 20  # resample a camera until the whole body projects inside the image
+    visible_height: tuple[float, float] = (1.0, 1.0)  # per view, uniform: the fraction of the
+    # standing body's height, from the crown down, that the image shows (its bottom edge cuts
+    # the body there: a close-up); 1.0 = the whole body, as fit_tries keeps it
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,9 @@ class KeypointsPublic(BaseModel):
 
     points: list[Vec2] = Field(description="33 (x, y), full-image pixels")
     visibility: list[float] = Field(description="33 values in (0, 1): in view, not occluded")
-    presence: list[float] = Field(description="33 values in (0, 1): inside the image")
+    presence: list[float] = Field(
+        description="33 values in [0, 1): inside the image; 0 for a point outside it (such "
+                    "points are not fitted)")
     score: float = Field(description="the landmark model's confidence that a person is there")
     detector_score: float | None = Field(
         None, description="the person detector's score; absent when the box was given")
@@ -69,7 +71,9 @@ class ViewPublic(BaseModel):
         description="given by the client, found by the person detector (UHMR_DETECTOR), or "
                     "the whole image when it found nobody")
     crop_box: list[float] = Field(
-        description="the square crop the network read (1.2 x the box's longer side), pixels")
+        description="the square crop the network read (1.2 x the longer side of the box, or "
+                    "of the whole body's box where the keypoint model found a body cut by the "
+                    "frame; it may leave the image, padded black), pixels")
     global_orient_rotmat: Mat3 = Field(description="root orientation in this camera (3x3)")
     global_orient_aa: Vec3 = Field(description="root orientation, axis-angle, radians")
     weak_cam: Vec3 = Field(description="weak-perspective (s, tx, ty), normalised crop units")
@@ -82,6 +86,14 @@ class ViewPublic(BaseModel):
     detected_keypoints: KeypointsPublic | None = Field(
         None, description="the keypoint model's 33 points, when it ran on this view (no box "
                           "and UHMR_DETECTOR=blazepose, or ?keypoints=true)")
+    truncated: bool = Field(
+        False, description="the body runs past the image's edge (a close-up): a body point of "
+                           "the keypoint model lies outside the image; false where it did not "
+                           "run")
+    people_detected: int | None = Field(
+        None, description="how many people the person detector found in this view (the "
+                          "largest, most central one is reconstructed); null where it did not "
+                          "run over the whole image (a given box, or UHMR_DETECTOR=hog|none)")
 
 
 class ViewRefinementPublic(BaseModel):
@@ -165,6 +177,8 @@ class ReconstructResponse(BaseModel):
             },
             "keypoints_2d": [[320.0, 250.0]] * 17,
             "joints_3d": [[0.0, 0.1, 24.4]] * 17,
+            "truncated": False,
+            "people_detected": None,
         }],
         "mesh_glb_base64": "Z2xURgIAAAA...",
         "timing": {"queue_ms": 4.2, "inference_ms": 61.0, "total_ms": 80.3},

@@ -165,6 +165,26 @@ def crop_image(
     return crop
 
 
+def inside_image(transform: CropTransform, image_size: tuple[int, int]) -> np.ndarray:
+    """(S, S) bool: the crop pixels whose centre falls inside the (W, H) full image."""
+    m = transform.inverse_matrix
+    centres = np.arange(transform.output_size, dtype=np.float64)
+    width, height = image_size
+    x = m[0, 0] * centres + m[0, 2]
+    y = m[1, 1] * centres + m[1, 2]
+    inside: np.ndarray = (((y >= -0.5) & (y <= height - 0.5))[:, None]
+                          & ((x >= -0.5) & (x <= width - 0.5))[None, :])
+    return inside
+
+
+def points_in_image(points: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    """(N,) bool: full-image points (N, 2), pixels, inside the (W, H) image."""
+    width, height = image_size
+    inside: np.ndarray = ((points >= -0.5)
+                          & (points <= np.array([width, height]) - 0.5)).all(axis=-1)
+    return inside
+
+
 def _area_reduce(image: np.ndarray, transform: CropTransform) -> tuple[np.ndarray, np.ndarray]:
     """The crop box's region (plus a margin) area-averaged to about the crop's scale.
 

@@ -4,6 +4,12 @@ World frame = the SMPL model frame: metres, y up, the body facing +z. A camera a
 and elevation e sits at ``aim + d (cos e sin a, sin e, cos e cos a)`` (a = 0 in front of the
 body, a = 90 deg on the body's left), looks at a jittered aim point and is rolled about its
 optical axis. Camera frames are OpenCV's (x right, y down, z forward): ``X_cam = R X + t``.
+
+A close-up (`RigConfig.visible_height` below 1) shows only the top fraction h of the standing
+body's height: the cut lies ``h x standing height`` below the posed body's crown, the camera
+aims above the middle of the part shown, and its focal is solved so that the image's bottom
+edge passes exactly through the cut (at the body's axis): at the rig's distances a close-up
+is a longer lens, as a photo's framing is.
 """
 
 import dataclasses
@@ -39,6 +45,7 @@ class Camera:
     rotation: np.ndarray
     translation: np.ndarray
     image_size: tuple[int, int]
+    visible_height: float = 1.0  # the fraction of the standing body the view was framed on
 
     def to_camera(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) -> camera frame (N, 3), metres."""
@@ -89,6 +96,28 @@ def validate_rig(rig: RigConfig) -> None:
         raise RigError(f"rig {rig.name!r}: distances must exceed 0.5 m and focals be positive")
     if min(rig.image_size) < 16:
         raise RigError(f"rig {rig.name!r}: image_size {rig.image_size} is too small")
+    low, high = rig.visible_height
+    if not 0.1 <= low <= high <= 1.0:
+        raise RigError(f"rig {rig.name!r}: visible_height must satisfy 0.1 <= low <= high <= 1, "
+                       f"got {low, high}")
+
+
+@dataclass(frozen=True)
+class BodyHeight:
+    """Where a close-up's cut is measured from.
+
+    Attributes:
+        crown: (3,) the top of the head in the posed body (world), metres.
+        standing_m: the height of the same body standing (rest pose), metres.
+    """
+
+    crown: np.ndarray
+    standing_m: float
+
+
+def is_close_up(rig: RigConfig) -> bool:
+    """Whether the rig frames (some) views on part of the body."""
+    return tuple(rig.visible_height) != (1.0, 1.0)
 
 
 def _azimuths(rng: np.random.Generator, rig: RigConfig, count: int) -> np.ndarray:
@@ -102,53 +131,115 @@ def _azimuths(rng: np.random.Generator, rig: RigConfig, count: int) -> np.ndarra
     return ring + jitter
 
 
+def _draw_camera(rng: np.random.Generator, rig: RigConfig, azimuth: float, aim: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(rotation, position, focal) of one draw: elevation, distance, focal, roll; the aim
+    point is jittered here."""
+    width, height = rig.image_size
+    elevation = np.radians(rng.uniform(*rig.elevation_deg))
+    distance = rng.uniform(*rig.distance_m)
+    focal = rng.uniform(*rig.focal_px)
+    roll = np.radians(rng.uniform(*rig.roll_deg))
+    aim = aim + rng.normal(0.0, rig.aim_jitter_m, size=3)
+    offset = np.array([np.cos(elevation) * np.sin(azimuth), np.sin(elevation),
+                       np.cos(elevation) * np.cos(azimuth)])
+    position = aim + distance * offset
+    return look_at(position, aim, roll), position, focal
+
+
+def _intrinsics(focal: float, principal: np.ndarray) -> np.ndarray:
+    return np.array([[focal, 0.0, principal[0]], [0.0, focal, principal[1]], [0.0, 0.0, 1.0]])
+
+
+def _inside(camera: Camera, points: np.ndarray) -> bool:
+    width, height = camera.image_size
+    uv, depth = camera.project(points)
+    return bool(((depth > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1)
+                 & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)).all())
+
+
+def _whole_camera(rng: np.random.Generator, rig: RigConfig, azimuth: float, center: np.ndarray,
+                  fit_points: np.ndarray) -> Camera:
+    """A camera that sees every fit point (redrawn up to ``rig.fit_tries`` times)."""
+    width, height = rig.image_size
+    camera = None
+    for _ in range(max(1, rig.fit_tries)):
+        rotation, position, focal = _draw_camera(rng, rig, azimuth, center)
+        principal = (np.array([width, height]) - 1.0) / 2.0 + rng.normal(
+            0.0, rig.principal_jitter_px, size=2)
+        camera = Camera(k=_intrinsics(focal, principal), rotation=rotation,
+                        translation=-rotation @ position, image_size=(width, height))
+        if _inside(camera, fit_points):
+            break
+    assert camera is not None  # fit_tries >= 1
+    return camera
+
+
+def _close_up_camera(rng: np.random.Generator, rig: RigConfig, azimuth: float,
+                     fraction: float, body: BodyHeight, fit_points: np.ndarray) -> Camera:
+    """A camera whose image's bottom edge cuts the body `fraction` of its standing height
+    below the crown (module docstring); redrawn up to ``rig.fit_tries`` times until the crown
+    and the upper three quarters of the part shown lie inside the image."""
+    width, height = rig.image_size
+    shown = fraction * body.standing_m
+    cut_y = float(body.crown[1]) - shown
+    upper = np.vstack([fit_points[fit_points[:, 1] >= cut_y + 0.25 * shown], body.crown])
+    axis = (upper.min(axis=0) + upper.max(axis=0)) / 2.0  # x, z: the part shown's middle
+    cut = np.array([axis[0], cut_y, axis[2]])
+    camera = None
+    for _ in range(max(1, rig.fit_tries)):
+        aim = cut + np.array([0.0, rng.uniform(0.52, 0.6) * shown, 0.0])
+        rotation, position, _ = _draw_camera(rng, rig, azimuth, aim)
+        principal = (np.array([width, height]) - 1.0) / 2.0 + rng.normal(
+            0.0, rig.principal_jitter_px, size=2)
+        below = rotation @ (cut - position)  # the cut in the camera frame
+        slope = below[1] / max(below[2], 1e-9)
+        # f * slope + c_y = H - 0.5: the bottom edge of the last pixel row
+        focal = (height - 0.5 - principal[1]) / slope if slope > 1e-6 else rig.focal_px[1]
+        camera = Camera(k=_intrinsics(focal, principal), rotation=rotation,
+                        translation=-rotation @ position, image_size=(width, height),
+                        visible_height=fraction)
+        if slope > 1e-6 and _inside(camera, upper):
+            break
+    assert camera is not None  # fit_tries >= 1
+    return camera
+
+
 def sample_cameras(
-    rng: np.random.Generator, rig: RigConfig, center: np.ndarray, fit_points: np.ndarray
+    rng: np.random.Generator, rig: RigConfig, center: np.ndarray, fit_points: np.ndarray,
+    body: BodyHeight | None = None,
 ) -> list[Camera]:
     """Draw the cameras of one sample.
 
     Each camera draws azimuth (from the layout), elevation, distance, focal, roll, principal
     point and aim jitter; everything but the azimuth is redrawn (up to ``rig.fit_tries``
-    times) until every fit point lies in front of the camera and inside the image.
+    times) until every fit point lies in front of the camera and inside the image. In a
+    close-up rig each camera first draws its visible height h from ``rig.visible_height``;
+    below 1 it is framed on the top h of the body instead (`_close_up_camera`, its focal
+    solved).
 
     Args:
         rng: the sample's random generator.
         rig: ranges of the rig.
         center: (3,) body centre in the world (the aim point before jitter), metres.
         fit_points: (N, 3) world points that should be in view, e.g. a subset of vertices.
+        body: the crown and standing height; needed by a close-up rig.
 
     Returns:
         Between ``rig.num_views[0]`` and ``rig.num_views[1]`` cameras.
     """
     validate_rig(rig)
+    close_up = is_close_up(rig)
+    if close_up and body is None:
+        raise RigError(f"rig {rig.name!r}: a close-up rig needs the body's crown and height")
     count = int(rng.integers(rig.num_views[0], rig.num_views[1] + 1))
-    width, height = rig.image_size
     cameras = []
     for azimuth in _azimuths(rng, rig, count):
-        camera = None
-        for _ in range(max(1, rig.fit_tries)):
-            elevation = np.radians(rng.uniform(*rig.elevation_deg))
-            distance = rng.uniform(*rig.distance_m)
-            focal = rng.uniform(*rig.focal_px)
-            roll = np.radians(rng.uniform(*rig.roll_deg))
-            aim = center + rng.normal(0.0, rig.aim_jitter_m, size=3)
-            offset = np.array([np.cos(elevation) * np.sin(azimuth), np.sin(elevation),
-                               np.cos(elevation) * np.cos(azimuth)])
-            position = aim + distance * offset
-            rotation = look_at(position, aim, roll)
-            principal = (np.array([width, height]) - 1.0) / 2.0 + rng.normal(
-                0.0, rig.principal_jitter_px, size=2)
-            k = np.array([[focal, 0.0, principal[0]], [0.0, focal, principal[1]],
-                          [0.0, 0.0, 1.0]])
-            camera = Camera(k=k, rotation=rotation, translation=-rotation @ position,
-                            image_size=(width, height))
-            uv, depth = camera.project(fit_points)
-            inside = ((depth > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1)
-                      & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1))
-            if inside.all():
-                break
-        assert camera is not None  # fit_tries >= 1
-        cameras.append(camera)
+        fraction = float(rng.uniform(*rig.visible_height)) if close_up else 1.0
+        if fraction < 1.0 and body is not None:
+            cameras.append(_close_up_camera(rng, rig, azimuth, fraction, body, fit_points))
+        else:
+            cameras.append(_whole_camera(rng, rig, azimuth, center, fit_points))
     return cameras
 
 

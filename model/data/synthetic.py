@@ -13,6 +13,10 @@ H36M-17 joints in camera coordinates, the 2D joints in normalised crop coordinat
 px / crop size - 0.5), their visibility (inside the crop and in front of the camera), the
 person box, the crop box, the camera (K, R, t) and ``cam_t``, the translation that puts the
 body posed with the camera-frame root orientation (``transl=None``) into the camera frame.
+A close-up view (`RigConfig.visible_height`, `model.data.rig`) is cut by its image's bottom
+edge: its crop is drawn around the whole body's projection, as the keypoint model's full-body
+region runs past the frame at inference, the crop's pixels outside the image are black (what
+`crop_image` pads a photo with), and its joints outside the image are not visible.
 `model.data.shards` stores them and reads them back as `MultiViewSample`s.
 """
 
@@ -39,10 +43,24 @@ from model.data.appearance import (
     random_background,
     random_lighting,
 )
-from model.data.crop import CropTransform, crop_image, full_to_normalised
+from model.data.crop import (
+    CropTransform,
+    crop_image,
+    full_to_normalised,
+    inside_image,
+    points_in_image,
+)
 from model.data.poses import sample_pose, validate_pose_config
 from model.data.render import Renderer
-from model.data.rig import Camera, RigError, load_rig, sample_cameras, validate_rig
+from model.data.rig import (
+    BodyHeight,
+    Camera,
+    RigError,
+    is_close_up,
+    load_rig,
+    sample_cameras,
+    validate_rig,
+)
 from model.data.shards import (
     SampleRecord,
     SyntheticMultiView,
@@ -126,18 +144,28 @@ def _crop_transform(rng: np.random.Generator, config: SynthConfig, box: np.ndarr
     return CropTransform((float(center[0]), float(center[1])), side, config.crop_size)
 
 
-def person_box(camera: Camera, vertices: np.ndarray) -> np.ndarray:
-    """Tight box (4,) ``x1, y1, x2, y2`` of the projected mesh, clipped to the image, pixels.
+def person_box(camera: Camera, vertices: np.ndarray, clip: bool = True) -> np.ndarray:
+    """Tight box (4,) ``x1, y1, x2, y2`` of the projected mesh, pixels.
 
     Args:
         camera: the view's camera.
         vertices: (M, 3) the posed mesh in world coordinates, metres.
+        clip: clip the box to the image (the person as the photo shows it); False gives the
+            whole body's box, also where the frame cuts it.
     """
     uv, _ = camera.project(vertices)
-    width, height = camera.image_size
-    lo = np.clip(uv.min(axis=0), 0.0, [width - 1.0, height - 1.0])
-    hi = np.clip(uv.max(axis=0), 0.0, [width - 1.0, height - 1.0])
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    if clip:
+        width, height = camera.image_size
+        lo = np.clip(lo, 0.0, [width - 1.0, height - 1.0])
+        hi = np.clip(hi, 0.0, [width - 1.0, height - 1.0])
     return np.concatenate([lo, hi])
+
+
+def _crop_box(camera: Camera, vertices: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The box the crop is drawn around: the person box, or for a close-up the whole body's
+    (as BlazePose's full-body region runs past the frame at inference)."""
+    return person_box(camera, vertices, clip=False) if camera.visible_height < 1.0 else box
 
 
 def _view_image(rng: np.random.Generator, config: SynthConfig, renderer: Renderer,
@@ -165,7 +193,11 @@ def generate_sample(index: int, config: SynthConfig, assets: SynthAssets,
     posed = pose_body(assets.body, betas, pose.body_pose, pose.global_orient)
     vertices, h36m, root = posed["vertices"], posed["h36m_joints"], posed["joints"][0]
     center = (vertices.min(axis=0) + vertices.max(axis=0)) / 2.0
-    cameras = sample_cameras(rng, config.rig, center, vertices[::_FIT_STRIDE])
+    standing = None
+    if is_close_up(config.rig):
+        crown = int(np.argmax(rest["vertices"][:, 1]))
+        standing = BodyHeight(vertices[crown], float(np.ptp(rest["vertices"][:, 1])))
+    cameras = sample_cameras(rng, config.rig, center, vertices[::_FIT_STRIDE], standing)
     normals = vertex_normals(vertices, assets.faces, dtype=np.float32, fallback=None)
     renderer.set_mesh(vertices, assets.faces, assets.colors, normals)
 
@@ -173,7 +205,7 @@ def generate_sample(index: int, config: SynthConfig, assets: SynthAssets,
     crops, fulls = [], []
     for camera in cameras:
         box = person_box(camera, vertices)
-        transform = _crop_transform(rng, config, box)
+        transform = _crop_transform(rng, config, _crop_box(camera, vertices, box))
         if config.full_images:
             full = _view_image(rng, config, renderer, camera.k, camera.image_size, camera)
             crop = crop_image(full, transform)
@@ -182,11 +214,15 @@ def generate_sample(index: int, config: SynthConfig, assets: SynthAssets,
             crop_k = np.vstack([transform.matrix, [0.0, 0.0, 1.0]]) @ camera.k
             size = (config.crop_size, config.crop_size)
             crop = _view_image(rng, config, renderer, crop_k, size, camera)
+            if camera.visible_height < 1.0:  # cut by the frame, as `crop_image` pads a photo
+                crop[~inside_image(transform, camera.image_size)] = 0
         crops.append(_encode_jpeg(crop, config.jpeg_quality))
         joints_cam = camera.to_camera(h36m)  # (17, 3)
         uv, depth = camera.project(h36m)
         normalised = full_to_normalised(uv, transform)  # (17, 2), px / crop - 0.5
         visible = (np.abs(normalised) <= 0.5).all(axis=1) & (depth > 0)
+        if camera.visible_height < 1.0:  # also inside the image the crop was cut from
+            visible &= points_in_image(uv, camera.image_size)
         views["global_orient"].append(camera.rotation @ pose.global_orient)
         views["joints3d"].append(joints_cam)
         views["joints2d"].append(normalised)

@@ -11,8 +11,10 @@ estimate, and the refined body and root orientations are scored like the network
   The refiner fits the body's H36M regressor to them.
 - ``detector``: BlazePose (`model.keypoints`, trained on real photographs) on each view's
   crop, denormalised and upscaled to at least 256 px, with no box (its own person detector
-  finds the person); its points go back to full-image pixels through the crop's transform
-  and become the refiner's targets exactly as in the Predictor
+  finds the person); its points go back to full-image pixels through the crop's transform,
+  those outside the full image get presence 0 (`model.inference.locate.within_image`: a
+  close-up's crop runs past the frame), and they become the refiner's targets exactly as in
+  the Predictor
   (`model.inference.refinement.KeypointStage`, `refine`: the joint map,
   confidence = visibility x presence, point weights in the data term). Each view is read
   once per dataset (cached), so nested view counts share their detections. A view where
@@ -35,6 +37,7 @@ from model.data.crop import CropTransform, apply_affine, denormalise_image, inve
 from model.geometry.camera import cam_crop_to_full, full_image_focal
 from model.geometry.rotation import matrix_to_axis_angle
 from model.inference.choices import should_refine
+from model.inference.locate import within_image
 from model.training.sampling import MultiViewDataset, ViewPlan, load_views
 
 if TYPE_CHECKING:
@@ -289,14 +292,16 @@ class DetectorKeypointRefiner:
         if missing:
             sample = load_views(self.images or self.dataset, index, missing)
             crops = denormalise_image(sample.images)  # (v, S, S, 3) uint8 RGB
-            for v, crop, matrix in zip(missing, crops, sample.crop_matrix, strict=True):
+            for v, crop, matrix, size in zip(missing, crops, sample.crop_matrix,
+                                             sample.image_size, strict=True):
                 side = crop.shape[0]
                 read_side = max(side, DETECTOR_MIN_SIDE)
                 image = np.ascontiguousarray(crop) if read_side == side else cv2.resize(
                     crop, (read_side, read_side), interpolation=cv2.INTER_CUBIC)
                 pose = self.detector(image)
-                self.cache[(index, v)] = None if pose is None else crop_keypoints(
-                    pose, matrix, read_side / side)
+                self.cache[(index, v)] = None if pose is None else within_image(
+                    crop_keypoints(pose, matrix, read_side / side),
+                    (int(size[0]), int(size[1])))
         return [self.cache[(index, v)] for v in views]
 
     def __call__(self, plans: Sequence[ViewPlan], counts: Sequence[int],

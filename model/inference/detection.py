@@ -29,6 +29,10 @@ class Pose(Protocol):
     @property
     def box(self) -> Box: ...
     @property
+    def extent(self) -> Box: ...  # the box not clipped to the image (the whole body)
+    @property
+    def people(self) -> int | None: ...  # people the detector found; None: a box was given
+    @property
     def score(self) -> float: ...
     @property
     def detector_score(self) -> float | None: ...

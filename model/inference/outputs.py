@@ -26,7 +26,7 @@ class ViewKeypoints:
 
     points: np.ndarray  # (33, 2) x, y, full-image pixels (BlazePose order)
     visibility: np.ndarray  # (33,) in (0, 1): in view and not occluded
-    presence: np.ndarray  # (33,) in (0, 1): inside the image
+    presence: np.ndarray  # (33,) in [0, 1): inside the image; 0 where the point is outside
     score: float  # the landmark model's pose flag in [0, 1]
     detector_score: float | None  # the person detector's score; None when a box was given
 
@@ -48,6 +48,8 @@ class ViewReconstruction:
     keypoints_2d: np.ndarray  # (J, 2) full-image pixels (crop camera, mapped exactly)
     joints_3d: np.ndarray  # (J, 3) in the full-image camera's frame, metres
     detected_keypoints: ViewKeypoints | None = None  # what the keypoint model saw, if it ran
+    truncated: bool = False  # the body runs past the image's edge (keypoint model's points)
+    people_detected: int | None = None  # people the detector found; None: it did not run
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,8 @@ def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
                 "score": float(v.detected_keypoints.score),
                 "detector_score": v.detected_keypoints.detector_score,
             },
+            "truncated": v.truncated,
+            "people_detected": v.people_detected,
         })
     out: dict[str, Any] = {
         "betas": _rows(rec.betas),

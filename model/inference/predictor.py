@@ -264,7 +264,9 @@ class Predictor:
         with_keypoints: bool = False,
         refine: bool = False,
     ) -> PreparedRequest:
-        """Choose each view's box (given, detected or the full image) and crop it.
+        """Choose each view's box (given, detected or the full image) and crop it (around the
+        whole body's box where the keypoint model detected it, also past the image's edge:
+        `model.inference.locate`).
 
         Args:
             images: V images, each (h, w, 3) uint8 RGB, EXIF orientation already applied.
@@ -313,10 +315,11 @@ class Predictor:
             if before_view is not None:
                 before_view("detection")
             given = None if boxes is None else boxes[i]
-            box, source, seen = locate_person(image, given, (w, h), i, self.keypoints,
-                                              self.detector, with_keypoints or refine)
-            crop, transform = crop_view(image, box, (w, h), self.input_size)
-            views.append(PreparedView(crop, transform, box, source, (w, h), seen))
+            found = locate_person(image, given, (w, h), i, self.keypoints, self.detector,
+                                  with_keypoints or refine)
+            crop, transform = crop_view(image, found.crop_box, (w, h), self.input_size)
+            views.append(PreparedView(crop, transform, found.box, found.source, (w, h),
+                                      found.keypoints, found.truncated, found.people))
         return PreparedRequest(tuple(views), refine=refine)
 
     # ---- the batched forward pass -------------------------------------------------------

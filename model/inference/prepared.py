@@ -19,6 +19,8 @@ class PreparedView:
     box_source: BoxSource
     image_size: tuple[int, int]  # full image (W, H), pixels, EXIF orientation applied
     keypoints: ViewKeypoints | None = None  # the keypoint model's, full-image pixels
+    truncated: bool = False  # the body runs past the image's edge (a close-up)
+    people_detected: int | None = None  # people the detector found; None: it did not run
 
 
 @dataclass(frozen=True)

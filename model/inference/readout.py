@@ -93,6 +93,8 @@ def unpack(
                 keypoints_2d=posed.keypoints_2d[i, j].numpy(),
                 joints_3d=(posed.posed[i, j] + full_t).numpy(),
                 detected_keypoints=view.keypoints,
+                truncated=view.truncated,
+                people_detected=view.people_detected,
             ))
         results.append(Reconstruction(
             betas=est.betas[i].numpy(),

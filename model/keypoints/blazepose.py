@@ -2,7 +2,9 @@
 
 Two LiteRT models from MediaPipe (`assets/`, Apache-2.0): the detector finds the person and
 two alignment keypoints that give a rotated region; the landmark model reads that region.
-With a box given, the detector is skipped and the region is the box's upright square. Then,
+With a box given, the detector is skipped and the region is the box's upright square. Where
+the detector finds several people, the largest and most central one is read (`choose_person`)
+and the count is kept. Then,
 by default, the landmark model runs once more on the region its own two auxiliary landmarks
 give (as MediaPipe tracks a person between video frames): on the renders this lowered the
 median error (assets/JOINT_MAP.md, bench/results/keypoints.md).
@@ -10,8 +12,10 @@ median error (assets/JOINT_MAP.md, bench/results/keypoints.md).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,6 +24,7 @@ from model.keypoints.detector import (
     INPUT_SIZE as DETECTOR_SIZE,
 )
 from model.keypoints.detector import (
+    box_iou,
     decode_detections,
     letterbox,
     remove_letterbox,
@@ -74,12 +79,24 @@ class KeypointConfig:
     # medians measured on renders, assets/JOINT_MAP.md)
 
 
+class Detected(NamedTuple):
+    """The detector's answer on one image."""
+
+    roi: Roi  # the chosen person's landmark region
+    score: float  # its detector score
+    people: int  # how many distinct people the detector found
+
+
 @dataclass(frozen=True)
 class PoseResult:
     """One person in one image.
 
     Attributes:
         box: x1, y1, x2, y2 of the person, full-image pixels, clipped to the image.
+        extent: the same box not clipped: the whole body as BlazePose predicts it, also
+            where the frame cuts it (its points outside the image are predicted too).
+        people: how many people the detector found, or None when a box was given (the
+            detector did not run).
         score: the landmark model's pose flag in [0, 1] (how sure it is the region holds a
             person); comparable with or without a given box.
         detector_score: the detector's sigmoid score, or None when a box was given.
@@ -93,6 +110,8 @@ class PoseResult:
     """
 
     box: Box
+    extent: Box
+    people: int | None
     score: float
     detector_score: float | None
     keypoints: np.ndarray
@@ -134,21 +153,21 @@ class BlazePose:
         lo, hi = min(height, width), max(height, width)
         return lo >= c.min_image_side and hi <= c.max_aspect * lo
 
-    def _detect_once(self, image: np.ndarray) -> tuple[np.ndarray, float] | None:
-        """The best detection's alignment keypoints (4, 2) in the image's pixels, and score."""
+    def _detect_once(self, image: np.ndarray) -> list[tuple[np.ndarray, float]]:
+        """Every detection's alignment keypoints (4, 2) in the image's pixels and its score,
+        best first; degenerate regions (or far larger than the image: not a person) left out."""
         h, w = image.shape[:2]
         tensor, padding = letterbox(image, DETECTOR_SIZE)
         raw_boxes, raw_scores = self.detector(tensor)[:2]
         scores, boxes, keypoints = decode_detections(raw_boxes[0], raw_scores[0], self.anchors,
                                                      self.config.min_detection_score)
-        detections = weighted_nms(scores, boxes, keypoints)
-        if not detections:
-            return None
-        best = remove_letterbox(detections[0], padding, w, h)
-        roi = roi_from_alignment(best.keypoints[0], best.keypoints[1])
-        if not (2.0 <= roi.size <= self.config.max_roi_scale * max(h, w)):
-            return None  # degenerate, or a region far larger than the image: not a person
-        return best.keypoints, best.score
+        found = []
+        for detection in weighted_nms(scores, boxes, keypoints):
+            person = remove_letterbox(detection, padding, w, h)
+            roi = roi_from_alignment(person.keypoints[0], person.keypoints[1])
+            if 2.0 <= roi.size <= self.config.max_roi_scale * max(h, w):
+                found.append((person.keypoints, person.score))
+        return found
 
     def _tiles(self, height: int, width: int) -> list[tuple[int, int, int]]:
         """Square tiles (x0, y0, side) of half the longer side, overlapping by half."""
@@ -163,40 +182,44 @@ class BlazePose:
 
         return [(x, y, side) for y in starts(height) for x in starts(width)]
 
-    def detect(self, image: np.ndarray) -> tuple[Roi, float] | None:
+    def detect(self, image: np.ndarray) -> Detected | None:
         """Run the detector alone.
 
         The detector reads the whole image letterboxed to 224 px, where a person under about
-        a quarter of the image height is too small for it; when it finds nobody (or only a
-        doubtful detection, see `KeypointConfig.doubtful_score`) and `config.tile_search` is
+        a quarter of the image height is too small for it; when it finds nobody (or only
+        doubtful detections, see `KeypointConfig.doubtful_score`) and `config.tile_search` is
         on, it reads overlapping square tiles of half the longer side (9 for a square image)
-        and keeps the best-scoring detection.
+        and merges what they find (the same person in two tiles counts once).
 
         Args:
             image: (H, W, 3) uint8 RGB.
 
         Returns:
-            The best detection's landmark region and its score, or None.
+            The chosen person's landmark region (`choose_person`), its score and how many
+            people were found, or None.
         """
         _check_image(image)
         h, w = image.shape[:2]
         if not self._usable(h, w):
             return None
         c = self.config
-        found = self._detect_once(image)
-        if found is not None and found[1] < c.doubtful_score:
+
+        def doubtful(found: tuple[np.ndarray, float]) -> bool:
+            # a weak detection with a region much larger than the image
             size = roi_from_alignment(found[0][0], found[0][1]).size
-            if size > c.doubtful_roi_scale * max(h, w):
-                found = None  # a weak detection with a region much larger than the image
-        if found is None and c.tile_search:
+            return found[1] < c.doubtful_score and size > c.doubtful_roi_scale * max(h, w)
+
+        people = [f for f in self._detect_once(image) if not doubtful(f)]
+        if not people and c.tile_search:
             for x0, y0, side in self._tiles(h, w):
                 tile = self._detect_once(image[y0:y0 + side, x0:x0 + side])
-                if tile is not None and (found is None or tile[1] > found[1]):
-                    found = (tile[0] + np.array([x0, y0]), tile[1])
-        if found is None:
+                people += [(k + np.array([x0, y0]), score) for k, score in tile]
+            people = distinct_people(people)
+        if not people:
             return None
-        keypoints, score = found
-        return roi_from_alignment(keypoints[0], keypoints[1]), score
+        rois = [roi_from_alignment(k[0], k[1]) for k, _ in people]
+        best = choose_person(rois, w, h)
+        return Detected(rois[best], people[best][1], len(people))
 
     def landmarks(self, image: np.ndarray, roi: Roi) -> Landmarks:
         """Run the landmark model on one region.
@@ -208,9 +231,11 @@ class BlazePose:
         return decode_landmarks(self.landmark_model(crop_roi(image, roi, LANDMARK_SIZE)), roi,
                                 LANDMARK_SIZE)
 
-    def _box_from_keypoints(self, lm: Landmarks, width: int, height: int) -> Box | None:
+    def _box_from_keypoints(self, lm: Landmarks, width: int, height: int
+                            ) -> tuple[Box | None, Box]:
         """The person box: the keypoints' box grown by `box_margin`, its top raised to the
-        crown estimated from the face, clipped to the image.
+        crown estimated from the face; clipped to the image (None where that leaves under
+        2 pixels), and not clipped.
 
         All 33 points count, also those predicted outside the image (a person cut by the
         frame reaches its edge). The crown is 2 x the eyes-to-mouth distance above the eyes
@@ -223,13 +248,13 @@ class BlazePose:
         eyes = points[[_LEFT_EYE, _RIGHT_EYE]].mean(axis=0)
         mouth = points[[_MOUTH_LEFT, _MOUTH_RIGHT]].mean(axis=0)
         crown = eyes[1] - 2.0 * float(np.linalg.norm(eyes - mouth))
-        x1 = max(0.0, lo[0] - ml * extent)
-        y1 = max(0.0, min(lo[1] - mt * extent, crown))
-        x2 = min(float(width), hi[0] + mr * extent)
-        y2 = min(float(height), hi[1] + mb * extent)
+        whole = (float(lo[0] - ml * extent), float(min(lo[1] - mt * extent, crown)),
+                 float(hi[0] + mr * extent), float(hi[1] + mb * extent))
+        x1, y1 = max(0.0, whole[0]), max(0.0, whole[1])
+        x2, y2 = min(float(width), whole[2]), min(float(height), whole[3])
         if x2 - x1 < 2.0 or y2 - y1 < 2.0:
-            return None
-        return (float(x1), float(y1), float(x2), float(y2))
+            return None, whole
+        return (x1, y1, x2, y2), whole
 
     def __call__(self, image: np.ndarray, box: Box | None = None) -> PoseResult | None:
         """One person's keypoints.
@@ -253,11 +278,12 @@ class BlazePose:
         if not self._usable(h, w):
             return None
         detector_score: float | None = None
+        people: int | None = None
         if box is None:
             found = self.detect(image)
             if found is None:
                 return None
-            roi, detector_score = found
+            roi, detector_score, people = found
         else:
             roi_or_none = self._roi_from_user_box(box, w, h)
             if roi_or_none is None:
@@ -271,10 +297,11 @@ class BlazePose:
             if better is None:
                 break
             roi, lm = better
-        person = self._box_from_keypoints(lm, w, h)
+        person, whole = self._box_from_keypoints(lm, w, h)
         if person is None:
             return None
-        return PoseResult(box=person, score=lm.score, detector_score=detector_score,
+        return PoseResult(box=person, extent=whole, people=people, score=lm.score,
+                          detector_score=detector_score,
                           keypoints=lm.keypoints, visibility=lm.visibility,
                           presence=lm.presence, world_landmarks=lm.world, roi=roi)
 
@@ -317,3 +344,41 @@ class BlazePose:
         """
         result = self(image)
         return None if result is None else result.box
+
+
+def distinct_people(found: Sequence[tuple[np.ndarray, float]], iou: float = 0.3
+                    ) -> list[tuple[np.ndarray, float]]:
+    """Detections (alignment keypoints (4, 2), score) with those of one person merged (their
+    regions' upright squares overlap by more than `iou`): the best-scoring one of each kept,
+    best first."""
+    kept: list[tuple[np.ndarray, float]] = []
+    squares: list[np.ndarray] = []
+    for keypoints, score in sorted(found, key=lambda f: -f[1]):
+        roi = roi_from_alignment(keypoints[0], keypoints[1])
+        half = roi.size / 2.0
+        square = np.array([roi.center[0] - half, roi.center[1] - half,
+                           roi.center[0] + half, roi.center[1] + half])
+        if squares and float(box_iou(square, np.stack(squares)).max()) > iou:
+            continue
+        kept.append((keypoints, score))
+        squares.append(square)
+    return kept
+
+
+def choose_person(rois: Sequence[Roi], width: int, height: int) -> int:
+    """Which of several people to read: the largest and most central.
+
+    Each region's side (a fraction of the image's longer side) counts down linearly with the
+    distance of its centre (the mid-hip) from the image's centre, to half at a corner.
+
+    Returns:
+        The index into `rois`.
+    """
+    half_diagonal = 0.5 * float(np.hypot(width, height))
+    centre = np.array([width / 2.0, height / 2.0])
+
+    def rank(roi: Roi) -> float:
+        off = float(np.linalg.norm(np.asarray(roi.center) - centre)) / half_diagonal
+        return roi.size / max(width, height) * (1.0 - 0.5 * min(off, 1.0))
+
+    return int(np.argmax([rank(r) for r in rois]))

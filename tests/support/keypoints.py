@@ -19,6 +19,8 @@ class FakePose:
         self.score = 0.9
         self.detector_score = None if box is not None else 0.8
         self.box = (0.25 * w, 0.05 * h, 0.75 * w, 0.95 * h)
+        self.extent = self.box
+        self.people = None if box is not None else 1
 
 
 def fake_keypoints(image: np.ndarray, box: object = None) -> Pose:

@@ -219,3 +219,29 @@ def test_full_images_are_stored_and_crops_cut_from_them(tmp_path: Path) -> None:
 def test_worker_count_does_not_change_the_bytes(dataset_dir: Path, tmp_path: Path) -> None:
     write_dataset(tmp_path / "two", TINY, workers=2, progress=False)
     assert _files(tmp_path / "two") == _files(dataset_dir)
+
+
+def test_close_up_views_are_cut_by_the_frame(assets: SynthAssets, renderer: Renderer) -> None:
+    """A close-up's crop is drawn around the whole body, black beyond the image's bottom edge,
+    and its joints below that edge are not visible."""
+    from model.data.crop import inside_image
+
+    rig = dataclasses.replace(TINY.rig, num_views=(3, 3), visible_height=(0.45, 0.6))
+    pose = PoseConfig(families=("standing",), jitter_deg=0.0, tilt_deg=0.0)
+    config = dataclasses.replace(TINY, rig=rig, pose=pose, appearance=PLAIN)
+    rec = generate_sample(0, config, assets, renderer)
+    a = rec.arrays
+    for j in range(3):
+        w, h = (int(v) for v in a["image_size"][j])
+        uv = a["joints2d_full"][j]
+        below = uv[:, 1] > h - 0.5
+        assert below.any() and not below.all()  # the ankles are cut off, the head is not
+        np.testing.assert_array_equal(a["joints_vis"][j] > 0, ~below)
+        side = float(a["crop_side"][j])
+        assert a["crop_center"][j][1] + side / 2 > uv[:, 1].max()  # the crop holds the feet
+        crop = decode_jpeg(rec.crops[j])
+        t = CropTransform(tuple(a["crop_center"][j]), side, crop.shape[0])
+        outside = ~inside_image(t, (w, h))
+        assert outside.any()
+        # black, as a photo's crop is padded (up to JPEG's ringing at the edge)
+        assert np.median(crop[outside]) <= 2 < np.median(crop[~outside])

@@ -114,3 +114,42 @@ def test_unknown_rigs_say_what_exists(tmp_path: Path) -> None:
     path.write_text(json.dumps({"wheels": 4}))
     with pytest.raises(RigError, match="not a rig"):
         load_rig(str(path))
+
+
+def test_close_up_cameras_cut_the_body_at_the_visible_height() -> None:
+    from model.data.rig import BodyHeight
+
+    crown = CENTER + np.array([0.0, 0.9, 0.0])
+    body = BodyHeight(crown, 1.8)
+    rig = dataclasses.replace(RigConfig(), num_views=(6, 6), visible_height=(0.45, 0.75))
+    rng = np.random.default_rng(5)
+    fractions = []
+    for _ in range(3):
+        for cam in sample_cameras(rng, rig, CENTER, BODY, body):
+            w, h = cam.image_size
+            assert 0.45 <= cam.visible_height <= 0.75
+            fractions.append(cam.visible_height)
+            shown = cam.visible_height * 1.8
+            upper = BODY[BODY[:, 1] >= crown[1] - 0.75 * shown]
+            axis = (upper.min(axis=0) + upper.max(axis=0)) / 2.0
+            cut = np.array([axis[0], crown[1] - shown, axis[2]])
+            uv, _ = cam.project(cut[None])
+            assert uv[0, 1] == pytest.approx(h - 0.5, abs=1e-6)  # the bottom edge cuts there
+            uv, depth = cam.project(crown[None])
+            assert depth[0] > 0 and 0 <= uv[0, 1] < h - 1  # the crown is in the image
+            below, _ = cam.project(BODY[BODY[:, 1] < crown[1] - shown - 0.2])
+            assert (below[:, 1] > h - 1).mean() > 0.9  # most of the rest is below the frame
+    assert np.ptp(fractions) > 0.1  # drawn per view
+
+
+def test_close_up_rigs_are_checked() -> None:
+    with pytest.raises(RigError, match="visible_height"):
+        sample_cameras(np.random.default_rng(0), RigConfig(visible_height=(0.8, 0.5)),
+                       CENTER, BODY)
+    with pytest.raises(RigError, match="visible_height"):
+        sample_cameras(np.random.default_rng(0), RigConfig(visible_height=(0.5, 1.2)),
+                       CENTER, BODY)
+    with pytest.raises(RigError, match="crown"):
+        sample_cameras(np.random.default_rng(0), RigConfig(visible_height=(0.5, 0.7)),
+                       CENTER, BODY)
+

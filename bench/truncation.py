@@ -1,0 +1,220 @@
+"""Bodies cut by the frame: close-up views against the same samples seen whole.
+
+Two sets rendered with full images from the same seed (the same bodies, poses and camera
+azimuths): one with a close-up rig (`RigConfig.visible_height`, e.g.
+`configs/rig_closeup.json`: the image's bottom edge cuts the body 0.45-0.75 of its standing
+height below the crown), one with the same rig whole. For every view count n, each sample
+contributes the first n views of `uhmr eval`'s fixed random order
+(`model.evaluation.evaluate.eval_plans`), and those full images go through the service's
+default path: `Predictor.prepare` with no box (BlazePose finds the person; the crop follows its
+whole-body box, black beyond the image) and refinement to BlazePose's keypoints (points outside
+the image not fitted), then `Predictor.run`.
+
+Per set, view count and estimate (the network's own, kept in `network_estimate`, and the
+refined one): MPJPE over all 17 H36M joints and over the visible ones (inside the image:
+``joints_vis``), pelvis-aligned, in each view's camera frame; the body's standing height (the
+estimated betas in the rest pose) against the same sample's estimate on the whole set and
+against the truth; how often a view is flagged ``truncated`` where the body is cut (a joint
+outside the image) and where it is not; and how many people the detector reported.
+
+``--crop clipped`` crops the clipped person box instead (what the Predictor did before), and
+``--fill`` pads the crop beyond the image with another grey level: inference-side levers.
+
+    /work/wt/heavy .venv/bin/python bench/truncation.py --cut data/cut_full \
+        --whole data/whole_full --out bench/results/truncation.md
+"""
+
+import argparse
+import dataclasses
+import functools
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.machine import cpu_name  # noqa: E402
+from model.config import EvalConfig  # noqa: E402
+from model.data.shards import ShardReader  # noqa: E402
+from model.evaluation.evaluate import eval_plans  # noqa: E402
+from model.evaluation.metrics import joint_errors_mm  # noqa: E402
+from model.geometry.rotation import axis_angle_to_matrix  # noqa: E402
+from model.inference import ModelSpec, Predictor  # noqa: E402
+from model.inference import predictor as predictor_module  # noqa: E402
+
+logger = logging.getLogger("bench.truncation")
+ESTIMATES = ("network", "refined")
+
+
+def standing_height(body: Any, betas: torch.Tensor) -> torch.Tensor:
+    """(B,) the rest-pose height (top vertex - bottom vertex) of bodies with `betas` (B, 10)."""
+    b = betas.shape[0]
+    eye = torch.eye(3, dtype=torch.float32)
+    with torch.inference_mode():
+        out = body(betas.float(), eye.expand(b, 23, 3, 3), eye.expand(b, 3, 3), None)
+    y = out.vertices[..., 1]
+    return y.amax(dim=-1) - y.amin(dim=-1)
+
+
+def joints_in_views(body: Any, betas: np.ndarray, body_pose_aa: np.ndarray,
+                    orient_aa: np.ndarray) -> torch.Tensor:
+    """(V, 17, 3) H36M joints of one body posed with each view's root orientation."""
+    v = orient_aa.shape[0]
+    pose = axis_angle_to_matrix(torch.as_tensor(body_pose_aa, dtype=torch.float32))
+    orient = axis_angle_to_matrix(torch.as_tensor(orient_aa, dtype=torch.float32))
+    with torch.inference_mode():
+        out = body(torch.as_tensor(betas, dtype=torch.float32).expand(v, -1),
+                   pose.expand(v, 23, 3, 3), orient, None)
+    return out.h36m_joints.double()
+
+
+def run_set(predictor: Predictor, path: str, views: list[int], seed: int,
+            max_samples: int | None) -> dict[int, dict[str, Any]]:
+    """Per view count: per-view-instance errors (N, 17), visibility, heights, flags."""
+    reader = ShardReader(path)
+    counts = reader.view_counts[:max_samples]
+    body = predictor.body
+    results: dict[int, dict[str, Any]] = {}
+    for n in views:
+        rows: dict[str, Any] = {f"{e}_{k}": [] for e in ESTIMATES for k in ("err", "height")}
+        rows |= {"vis": [], "gt_height": [], "truncated": [], "cut": [], "people": [],
+                 "reason": []}
+        for plan in eval_plans(counts, n, seed):
+            stored = reader.load(plan.index, list(plan.views), full_images=True)
+            rec = predictor.run([predictor.prepare(stored.full_images, refine=True)])[0]
+            net = rec.network_estimate
+            assert net is not None and rec.refinement is not None
+            estimates = {
+                "network": (net.betas, net.body_pose_aa, net.global_orient_aa),
+                "refined": (rec.betas, rec.body_pose_aa,
+                            np.stack([v.global_orient_aa for v in rec.views]))}
+            gt = torch.as_tensor(stored.arrays["joints3d"], dtype=torch.float64)
+            for name, (betas, pose, orient) in estimates.items():
+                joints = joints_in_views(body, betas, pose, orient)
+                rows[f"{name}_err"].append(joint_errors_mm(joints, gt))
+                rows[f"{name}_height"].append(standing_height(body, torch.as_tensor(
+                    betas, dtype=torch.float32)[None]))
+            vis = torch.as_tensor(stored.arrays["joints_vis"])
+            rows["vis"].append(vis)
+            rows["gt_height"].append(standing_height(body, torch.as_tensor(
+                stored.arrays["betas"])[None]))
+            rows["truncated"] += [v.truncated for v in rec.views]
+            rows["cut"] += [bool((vis[j] < 0.5).any()) for j in range(n)]
+            rows["people"] += [v.people_detected for v in rec.views]
+            rows["reason"] += [v.reason for v in rec.refinement.views]
+        results[n] = {k: torch.cat(v) if isinstance(v[0], torch.Tensor) else np.asarray(v)
+                      for k, v in rows.items()}
+        logger.info("%s, %d views: %d samples", path, n, len(results[n]["gt_height"]))
+    return results
+
+
+def mpjpe(err: torch.Tensor, weight: torch.Tensor | None = None) -> float:
+    w = torch.ones_like(err) if weight is None else weight.double()
+    return float((err * w).sum() / w.sum())
+
+
+def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
+           args: argparse.Namespace, seconds: float) -> str:
+    lines = [
+        "# Bodies cut by the frame (close-ups) against the same samples whole",
+        "",
+        f"Machine: {cpu_name()}, torch {torch.__version__}, {torch.get_num_threads()} "
+        f"thread(s), under `nice`, shared with other jobs; {seconds:.0f} s in all.",
+        "",
+        f"Command: `python bench/truncation.py --cut {args.cut} --whole {args.whole} "
+        f"--views {' '.join(map(str, args.views))} --crop {args.crop} --fill {args.fill}"
+        f"{'' if args.max_samples is None else f' --max-samples {args.max_samples}'} "
+        f"--out {args.out}`",
+        "",
+        "The demo network (`model/assets/uhmr_demo.safetensors`) through the service's default "
+        "path on the full images (BlazePose, no box, `refine=keypoints`).",
+        "",
+        "| views | set | estimate | MPJPE all 17 (mm) | MPJPE visible (mm) | visible joints "
+        "| all 17 vs whole | height vs whole: median / within 10% | height vs truth: median |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in args.views:
+        for name, res in (("whole", whole[n]), ("cut", cut[n])):
+            for e in ESTIMATES:
+                err, vis = res[f"{e}_err"], res["vis"]
+                ratio = mpjpe(err) / mpjpe(whole[n][f"{e}_err"])
+                h = res[f"{e}_height"]
+                rel = (h / whole[n][f"{e}_height"] - 1.0).abs()
+                truth = (h / res["gt_height"] - 1.0).abs()
+                within = 100 * float((rel <= 0.1).double().mean())
+                lines.append(
+                    f"| {n} | {name} | {e} | {mpjpe(err):.1f} | {mpjpe(err, vis):.1f} | "
+                    f"{100 * float(vis.mean()):.0f}% | {ratio:.2f} | "
+                    f"{100 * float(rel.median()):.1f}% / {within:.0f}% | "
+                    f"{100 * float(truth.median()):.1f}% |")
+    lines += ["", "`truncated` flag (per view instance, 1 view; cut = a joint outside the image):",
+              "", "| set | views cut | flagged where cut | flagged where not cut |",
+              "|---|---:|---:|---:|"]
+    n = min(args.views)
+    for name, res in (("whole", whole[n]), ("cut", cut[n])):
+        flag, truth = res["truncated"], res["cut"]
+
+        def pct(mask: np.ndarray, flag: np.ndarray = flag) -> str:
+            return f"{100 * flag[mask].mean():.0f}% of {mask.sum()}" if mask.any() else "-"
+
+        lines.append(f"| {name} | {100 * truth.mean():.0f}% | {pct(truth)} | {pct(~truth)} |")
+    lines += ["", "People detected per view (1 view) and the refinement's view reasons:", ""]
+    for name, res in (("whole", whole[n]), ("cut", cut[n])):
+        people = {str(k): int(v) for k, v in zip(*np.unique(
+            [str(p) for p in res["people"]], return_counts=True), strict=True)}
+        reasons = {str(k): int(v) for k, v in zip(*np.unique(
+            res["reason"], return_counts=True), strict=True)}
+        lines.append(f"- {name}: people {people}; reasons {reasons}")
+    return "\n".join(lines) + "\n"
+
+
+def levers(crop: str, fill: int) -> None:
+    """Swap the Predictor's crop box or padding for this process (inference-side levers)."""
+    if crop == "clipped":
+        locate = predictor_module.locate_person
+
+        def clipped(*args: Any, **kwargs: Any) -> Any:
+            found = locate(*args, **kwargs)
+            return dataclasses.replace(found, crop_box=found.box)
+
+        predictor_module.locate_person = clipped
+    if fill:
+        predictor_module.crop_image = functools.partial(
+            predictor_module.crop_image, border_value=fill)
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cut", required=True, help="the close-up set (with full images)")
+    parser.add_argument("--whole", required=True, help="the same rig and seed, whole bodies")
+    parser.add_argument("--views", type=int, nargs="+", default=[1, 4])
+    parser.add_argument("--max-samples", type=int, default=None)
+    parser.add_argument("--crop", choices=("whole", "clipped"), default="whole",
+                        help="the crop box of a detected person: its whole body (the "
+                             "Predictor's) or the box clipped to the image")
+    parser.add_argument("--fill", type=int, default=0, help="grey level beyond the image")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    levers(args.crop, args.fill)
+    started = time.perf_counter()
+    predictor = Predictor.from_spec(ModelSpec(detector="blazepose"))
+    seed = EvalConfig().seed
+    whole = run_set(predictor, args.whole, args.views, seed, args.max_samples)
+    cut = run_set(predictor, args.cut, args.views, seed, args.max_samples)
+    text = report(cut, whole, args, time.perf_counter() - started)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    logger.info("wrote %s\n%s", args.out, text)
+
+
+if __name__ == "__main__":
+    main()
