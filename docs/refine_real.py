@@ -1,11 +1,17 @@
 """The network's estimate beside the keypoint-refined one on real photos: docs/refine_real.png.
 
-    python docs/refine_real.py --skimage-wheel /tmp/scikit_image-0.26.0-*.whl
+    python docs/refine_real.py --skimage-wheel <scikit-image wheel>
+    python docs/refine_real.py --opencv-doc DIR --out <outside docs/>.png   # + 2 full-body
 
-The photos are `docs/keypoints_real.py`'s (named licences: scikit-image's astronaut and camera,
-matplotlib's grace_hopper). Each row: the photo with BlazePose's keypoints, the demo network's
-mesh drawn through its camera, and the mesh after `?refine=keypoints` (one view each: the
-same `Predictor` path as the service, `UHMR_DETECTOR=blazepose`).
+The photos are `docs/keypoints_real.py`'s: the committed picture holds those of named licence,
+all three cut by the frame (scikit-image's astronaut, at the waist, and camera, at the thighs;
+matplotlib's grace_hopper, at the chest); `--opencv-doc` adds two full-body photos of opencv-doc
+(messi5, basketball1), whose licences are not stated: for local looks only, never into docs/.
+Each row: the photo with BlazePose's keypoints (hollow: outside the image, not fitted), the
+square crop the network read (black beyond the image), the demo network's mesh drawn through
+its camera, and the mesh after `?refine=keypoints` (one view each: the same `Predictor` path as
+the service, `UHMR_DETECTOR=blazepose`); the captions give the view's `truncated` and
+`people_detected`.
 """
 
 from __future__ import annotations
@@ -24,8 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "docs"))
 
-from keypoints_real import licensed_photos  # noqa: E402
+from keypoints_real import licensed_photos, local_photos  # noqa: E402
 
+from model.data.crop import CropTransform, crop_image  # noqa: E402
 from model.inference import ModelSpec, Predictor  # noqa: E402
 from model.inference.cli import draw_overlay  # noqa: E402
 
@@ -44,11 +51,19 @@ def _panel(image: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([panel, bar], axis=0)
 
 
-def _keypoints(image: np.ndarray, points: np.ndarray | None) -> np.ndarray:
-    out = np.ascontiguousarray(image.copy())
-    if points is not None:
-        for p in points:
-            cv2.circle(out, (int(p[0]), int(p[1])), 4, (0, 220, 0), -1, cv2.LINE_AA)
+def _keypoints(image: np.ndarray, points: np.ndarray | None, presence: np.ndarray | None
+               ) -> np.ndarray:
+    """The photo with the keypoints, on a canvas grown to hold those outside it (hollow)."""
+    if points is None or presence is None:
+        return np.ascontiguousarray(image.copy())
+    h, w = image.shape[:2]
+    lo = np.minimum(np.floor(points.min(axis=0)) - 6, 0).astype(int)
+    hi = np.maximum(np.ceil(points.max(axis=0)) + 6, [w, h]).astype(int)
+    out = np.full((hi[1] - lo[1], hi[0] - lo[0], 3), 235, np.uint8)
+    out[-lo[1]:h - lo[1], -lo[0]:w - lo[0]] = image
+    for p, inside in zip(points - lo, presence > 0, strict=True):
+        cv2.circle(out, (int(p[0]), int(p[1])), 4, (0, 220, 0), -1 if inside else 2,
+                   cv2.LINE_AA)
     return out
 
 
@@ -58,16 +73,24 @@ def row(predictor: Predictor, caption: str, image: np.ndarray) -> np.ndarray:
     data = buf.getvalue()
     network = predictor.run([predictor.prepare_files([data])])[0]
     refined = predictor.run([predictor.prepare_files([data], refine=True)])[0]
-    seen = refined.views[0].detected_keypoints
+    view = refined.views[0]
+    seen = view.detected_keypoints
     report = refined.refinement
     errors = ""
     if report is not None and report.views:
         v = report.views[0]
         errors = (f"reprojection {v.error_before_px or float('nan'):.0f} -> "
                   f"{v.error_after_px or float('nan'):.0f} px ({report.reason})")
+        log.info("%s: %s, %d keypoints, truncated %s, people %s", caption, errors,
+                 v.num_keypoints, view.truncated, view.people_detected)
+    x1, y1, x2, y2 = view.crop_box
+    crop = crop_image(image, square_box_of(x1, y1, x2, y2))
     panels = [
-        _panel(_keypoints(image, None if seen is None else seen.points),
-               f"{caption}\nBlazePose keypoints"),
+        _panel(_keypoints(image, None if seen is None else seen.points,
+                          None if seen is None else seen.presence),
+               f"{caption}\ntruncated {str(view.truncated).lower()}, people "
+               f"{view.people_detected}"),
+        _panel(crop, "the crop the network read"),
         _panel(draw_overlay(image, network, network.views[0]), "network (demo, synthetic-only)"),
         _panel(draw_overlay(image, refined, refined.views[0]),
                f"refined to the keypoints\n{errors}"),
@@ -75,13 +98,23 @@ def row(predictor: Predictor, caption: str, image: np.ndarray) -> np.ndarray:
     return np.concatenate(panels, axis=1)
 
 
+def square_box_of(x1: float, y1: float, x2: float, y2: float) -> CropTransform:
+    """The crop box (square, full-image pixels) read back at 256 pixels."""
+    return CropTransform(((x1 + x2) / 2.0, (y1 + y2) / 2.0), x2 - x1, 256)
+
+
 def main() -> None:
     logging.basicConfig(level=logging.INFO)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skimage-wheel", type=Path, default=None)
+    parser.add_argument("--opencv-doc", type=Path, help="opencv-doc's examples/data folder")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "refine_real.png")
     args = parser.parse_args()
     photos = licensed_photos(args.skimage_wheel)
+    if args.opencv_doc is not None:
+        if args.out.resolve().parent == (ROOT / "docs").resolve():
+            parser.error("photos of unstated licence: write --out outside docs/")
+        photos += local_photos(args.opencv_doc)
     if not photos:
         parser.error("no photo found")
     predictor = Predictor.from_spec(ModelSpec(detector="blazepose"))

@@ -91,6 +91,8 @@ class View:
     keypoints_2d: np.ndarray  # (17, 2) H36M joints, full-image pixels
     joints_3d: np.ndarray  # (17, 3) H36M joints in the full-image camera's frame, metres
     detected_keypoints: Keypoints | None  # when the keypoint model ran on this view
+    truncated: bool = False  # the body runs past the image's edge (a close-up)
+    people_detected: int | None = None  # people the detector found; None: it did not run
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> View:
@@ -106,6 +108,9 @@ class View:
             full_image_camera=FullImageCamera.from_json(d["full_image_camera"]),
             keypoints_2d=_array(d["keypoints_2d"]), joints_3d=_array(d["joints_3d"]),
             detected_keypoints=None if keypoints is None else Keypoints.from_json(keypoints),
+            truncated=bool(d.get("truncated", False)),
+            people_detected=None if d.get("people_detected") is None
+            else int(d["people_detected"]),
         )
 
 
