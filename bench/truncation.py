@@ -7,7 +7,7 @@ height below the crown), one with the same rig whole. For every view count n, ea
 contributes the first n views of `uhmr eval`'s fixed random order
 (`model.evaluation.evaluate.eval_plans`), and those full images go through the service's
 default path: `Predictor.prepare` with no box (BlazePose finds the person; the crop follows its
-whole-body box, black beyond the image) and refinement to BlazePose's keypoints (points outside
+whole-body box, grey beyond the image) and refinement to BlazePose's keypoints (points outside
 the image not fitted), then `Predictor.run`.
 
 Per set, view count and estimate (the network's own, kept in `network_estimate`, and the
@@ -18,7 +18,8 @@ against the truth; how often a view is flagged ``truncated`` where the body is c
 outside the image) and where it is not; and how many people the detector reported.
 
 ``--crop clipped`` crops the clipped person box instead (what the Predictor did before), and
-``--fill`` pads the crop beyond the image with another grey level: inference-side levers.
+``--fill`` pads the crop beyond the image with another grey level (0: black, as before) than
+the Predictor's `model.data.crop.PAD_VALUE`: inference-side levers.
 
     /work/wt/heavy .venv/bin/python bench/truncation.py --cut data/cut_full \
         --whole data/whole_full --out bench/results/truncation.md
@@ -26,8 +27,8 @@ outside the image) and where it is not; and how many people the detector reporte
 
 import argparse
 import dataclasses
-import functools
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -50,6 +51,8 @@ from model.inference import predictor as predictor_module  # noqa: E402
 
 logger = logging.getLogger("bench.truncation")
 ESTIMATES = ("network", "refined")
+PARTS = {"legs": [1, 2, 3, 4, 5, 6], "trunk, head": [0, 7, 8, 9, 10],
+         "arms": [11, 12, 13, 14, 15, 16]}  # H36M-17 indices
 
 
 def standing_height(body: Any, betas: torch.Tensor) -> torch.Tensor:
@@ -125,10 +128,13 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
         "# Bodies cut by the frame (close-ups) against the same samples whole",
         "",
         f"Machine: {cpu_name()}, torch {torch.__version__}, {torch.get_num_threads()} "
-        f"thread(s), under `nice`, shared with other jobs; {seconds:.0f} s in all.",
+        f"thread(s), under `nice`, shared with other jobs (load average "
+        f"{args.load[0]:.1f} / {args.load[1]:.1f} / {args.load[2]:.1f} at the start); "
+        f"{seconds:.0f} s in all.",
         "",
         f"Command: `python bench/truncation.py --cut {args.cut} --whole {args.whole} "
-        f"--views {' '.join(map(str, args.views))} --crop {args.crop} --fill {args.fill}"
+        f"--views {' '.join(map(str, args.views))} --crop {args.crop}"
+        f"{'' if args.fill is None else f' --fill {args.fill}'}"
         f"{'' if args.max_samples is None else f' --max-samples {args.max_samples}'} "
         f"--out {args.out}`",
         "",
@@ -136,8 +142,9 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
         "path on the full images (BlazePose, no box, `refine=keypoints`).",
         "",
         "| views | set | estimate | MPJPE all 17 (mm) | MPJPE visible (mm) | visible joints "
-        "| all 17 vs whole | height vs whole: median / within 10% | height vs truth: median |",
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
+        "| all 17 vs whole | legs / trunk, head / arms (mm) "
+        "| height vs whole: median / within 10% | height vs truth: median |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in args.views:
         for name, res in (("whole", whole[n]), ("cut", cut[n])):
@@ -148,9 +155,10 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
                 rel = (h / whole[n][f"{e}_height"] - 1.0).abs()
                 truth = (h / res["gt_height"] - 1.0).abs()
                 within = 100 * float((rel <= 0.1).double().mean())
+                parts = " / ".join(f"{mpjpe(err[:, j]):.0f}" for j in PARTS.values())
                 lines.append(
                     f"| {n} | {name} | {e} | {mpjpe(err):.1f} | {mpjpe(err, vis):.1f} | "
-                    f"{100 * float(vis.mean()):.0f}% | {ratio:.2f} | "
+                    f"{100 * float(vis.mean()):.0f}% | {ratio:.2f} | {parts} | "
                     f"{100 * float(rel.median()):.1f}% / {within:.0f}% | "
                     f"{100 * float(truth.median()):.1f}% |")
     lines += ["", "`truncated` flag (per view instance, 1 view; cut = a joint outside the image):",
@@ -174,7 +182,7 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
     return "\n".join(lines) + "\n"
 
 
-def levers(crop: str, fill: int) -> None:
+def levers(crop: str, fill: int | None) -> None:
     """Swap the Predictor's crop box or padding for this process (inference-side levers)."""
     if crop == "clipped":
         locate = predictor_module.locate_person
@@ -184,9 +192,9 @@ def levers(crop: str, fill: int) -> None:
             return dataclasses.replace(found, crop_box=found.box)
 
         predictor_module.locate_person = clipped
-    if fill:
-        predictor_module.crop_image = functools.partial(
-            predictor_module.crop_image, border_value=fill)
+    if fill is not None:  # crop_view passes its padding as the third argument
+        crop = predictor_module.crop_image
+        predictor_module.crop_image = lambda image, transform, _pad=0: crop(image, transform, fill)
 
 
 def main() -> None:
@@ -199,12 +207,14 @@ def main() -> None:
     parser.add_argument("--crop", choices=("whole", "clipped"), default="whole",
                         help="the crop box of a detected person: its whole body (the "
                              "Predictor's) or the box clipped to the image")
-    parser.add_argument("--fill", type=int, default=0, help="grey level beyond the image")
+    parser.add_argument("--fill", type=int, default=None,
+                        help="grey level beyond the image (default: the Predictor's PAD_VALUE)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     levers(args.crop, args.fill)
+    args.load = os.getloadavg()
     started = time.perf_counter()
     predictor = Predictor.from_spec(ModelSpec(detector="blazepose"))
     seed = EvalConfig().seed

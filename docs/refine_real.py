@@ -8,7 +8,7 @@ all three cut by the frame (scikit-image's astronaut, at the waist, and camera, 
 matplotlib's grace_hopper, at the chest); `--opencv-doc` adds two full-body photos of opencv-doc
 (messi5, basketball1), whose licences are not stated: for local looks only, never into docs/.
 Each row: the photo with BlazePose's keypoints (hollow: outside the image, not fitted), the
-square crop the network read (black beyond the image), the demo network's mesh drawn through
+square crop the network read (grey beyond the image), the demo network's mesh drawn through
 its camera, and the mesh after `?refine=keypoints` (one view each: the same `Predictor` path as
 the service, `UHMR_DETECTOR=blazepose`); the captions give the view's `truncated` and
 `people_detected`.
@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT / "docs"))
 
 from keypoints_real import licensed_photos, local_photos  # noqa: E402
 
-from model.data.crop import CropTransform, crop_image  # noqa: E402
+from model.data.crop import CropTransform, crop_image, points_to_crop  # noqa: E402
 from model.inference import ModelSpec, Predictor  # noqa: E402
 from model.inference.cli import draw_overlay  # noqa: E402
 
@@ -51,18 +51,18 @@ def _panel(image: np.ndarray, text: str) -> np.ndarray:
     return np.concatenate([panel, bar], axis=0)
 
 
-def _keypoints(image: np.ndarray, points: np.ndarray | None, presence: np.ndarray | None
-               ) -> np.ndarray:
-    """The photo with the keypoints, on a canvas grown to hold those outside it (hollow)."""
+def _keypoints(image: np.ndarray, points: np.ndarray | None, presence: np.ndarray | None,
+               transform: CropTransform | None = None) -> np.ndarray:
+    """Keypoints on the photo (or, with `transform`, on its crop): filled inside the image,
+    hollow outside it (presence 0: not fitted)."""
+    out = np.ascontiguousarray(image.copy())
     if points is None or presence is None:
-        return np.ascontiguousarray(image.copy())
-    h, w = image.shape[:2]
-    lo = np.minimum(np.floor(points.min(axis=0)) - 6, 0).astype(int)
-    hi = np.maximum(np.ceil(points.max(axis=0)) + 6, [w, h]).astype(int)
-    out = np.full((hi[1] - lo[1], hi[0] - lo[0], 3), 235, np.uint8)
-    out[-lo[1]:h - lo[1], -lo[0]:w - lo[0]] = image
-    for p, inside in zip(points - lo, presence > 0, strict=True):
-        cv2.circle(out, (int(p[0]), int(p[1])), 4, (0, 220, 0), -1 if inside else 2,
+        return out
+    if transform is not None:
+        points = points_to_crop(points, transform)
+    radius = max(2, round(out.shape[0] / 90))
+    for p, inside in zip(points, presence > 0, strict=True):
+        cv2.circle(out, (int(p[0]), int(p[1])), radius, (0, 220, 0), -1 if inside else 1,
                    cv2.LINE_AA)
     return out
 
@@ -84,13 +84,15 @@ def row(predictor: Predictor, caption: str, image: np.ndarray) -> np.ndarray:
         log.info("%s: %s, %d keypoints, truncated %s, people %s", caption, errors,
                  v.num_keypoints, view.truncated, view.people_detected)
     x1, y1, x2, y2 = view.crop_box
-    crop = crop_image(image, square_box_of(x1, y1, x2, y2))
+    transform = square_box_of(x1, y1, x2, y2)
+    points = None if seen is None else seen.points
+    presence = None if seen is None else seen.presence
     panels = [
-        _panel(_keypoints(image, None if seen is None else seen.points,
-                          None if seen is None else seen.presence),
-               f"{caption}\ntruncated {str(view.truncated).lower()}, people "
-               f"{view.people_detected}"),
-        _panel(crop, "the crop the network read"),
+        _panel(_keypoints(image, points, presence),
+               f"{caption.split(' (')[0]}\ntruncated {str(view.truncated).lower()}, "
+               f"people {view.people_detected}"),
+        _panel(_keypoints(crop_image(image, transform), points, presence, transform),
+               "the crop read, with the\npoints outside the image"),
         _panel(draw_overlay(image, network, network.views[0]), "network (demo, synthetic-only)"),
         _panel(draw_overlay(image, refined, refined.views[0]),
                f"refined to the keypoints\n{errors}"),

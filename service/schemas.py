@@ -73,7 +73,7 @@ class ViewPublic(BaseModel):
     crop_box: list[float] = Field(
         description="the square crop the network read (1.2 x the longer side of the box, or "
                     "of the whole body's box where the keypoint model found a body cut by the "
-                    "frame; it may leave the image, padded black), pixels")
+                    "frame; it may leave the image, padded grey), pixels")
     global_orient_rotmat: Mat3 = Field(description="root orientation in this camera (3x3)")
     global_orient_aa: Vec3 = Field(description="root orientation, axis-angle, radians")
     weak_cam: Vec3 = Field(description="weak-perspective (s, tx, ty), normalised crop units")

@@ -26,6 +26,9 @@ import torch
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB, for images in [0, 1]
 IMAGENET_STD = (0.229, 0.224, 0.225)
 SIMPLEBASELINES_PIXEL_STD = 200.0  # the record format's ``scale`` is box size / 200
+PAD_VALUE = 124  # grey beyond the image in the service's crops and the close-ups' (about the
+# ImageNet mean, ~0 after normalisation; on close-ups 8% lower 4-view MPJPE than black:
+# bench/results/truncation.md)
 
 Points = TypeVar("Points", np.ndarray, torch.Tensor)
 

@@ -15,8 +15,9 @@ person box, the crop box, the camera (K, R, t) and ``cam_t``, the translation th
 body posed with the camera-frame root orientation (``transl=None``) into the camera frame.
 A close-up view (`RigConfig.visible_height`, `model.data.rig`) is cut by its image's bottom
 edge: its crop is drawn around the whole body's projection, as the keypoint model's full-body
-region runs past the frame at inference, the crop's pixels outside the image are black (what
-`crop_image` pads a photo with), and its joints outside the image are not visible.
+region runs past the frame at inference, the crop's pixels outside the image are grey
+(`PAD_VALUE`, what the service pads a photo's crop with), and its joints outside the image are
+not visible.
 `model.data.shards` stores them and reads them back as `MultiViewSample`s.
 """
 
@@ -44,6 +45,7 @@ from model.data.appearance import (
     random_lighting,
 )
 from model.data.crop import (
+    PAD_VALUE,
     CropTransform,
     crop_image,
     full_to_normalised,
@@ -208,14 +210,14 @@ def generate_sample(index: int, config: SynthConfig, assets: SynthAssets,
         transform = _crop_transform(rng, config, _crop_box(camera, vertices, box))
         if config.full_images:
             full = _view_image(rng, config, renderer, camera.k, camera.image_size, camera)
-            crop = crop_image(full, transform)
+            crop = crop_image(full, transform, PAD_VALUE if camera.visible_height < 1.0 else 0)
             fulls.append(_encode_jpeg(full, config.jpeg_quality))
         else:
             crop_k = np.vstack([transform.matrix, [0.0, 0.0, 1.0]]) @ camera.k
             size = (config.crop_size, config.crop_size)
             crop = _view_image(rng, config, renderer, crop_k, size, camera)
-            if camera.visible_height < 1.0:  # cut by the frame, as `crop_image` pads a photo
-                crop[~inside_image(transform, camera.image_size)] = 0
+            if camera.visible_height < 1.0:  # cut by the frame: padded as the service pads
+                crop[~inside_image(transform, camera.image_size)] = PAD_VALUE
         crops.append(_encode_jpeg(crop, config.jpeg_quality))
         joints_cam = camera.to_camera(h36m)  # (17, 3)
         uv, depth = camera.project(h36m)

@@ -3,7 +3,7 @@ keypoint model's points when it ran; and boxes and keypoints between the frames 
 
 A body cut by the frame (a close-up): the keypoint model predicts its points outside the
 image too, and its whole-body box (`Pose.extent`) runs past the edge. The crop follows that
-whole-body box (padded black beyond the image, as a photo's crop is), so the network sees the
+whole-body box (padded grey beyond the image, `model.data.crop.PAD_VALUE`), so the network sees the
 part shown at a whole body's scale; the points outside the image get presence 0, so that the
 refinement does not fit them (its confidence is visibility x presence), and the view is
 `truncated` when a body point lies outside the image.

@@ -31,7 +31,14 @@ import numpy as np
 import torch
 
 from model.body.smpl import SMPL
-from model.data.crop import IMAGENET_MEAN, IMAGENET_STD, CropTransform, crop_image, square_box
+from model.data.crop import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    PAD_VALUE,
+    CropTransform,
+    crop_image,
+    square_box,
+)
 from model.inference.batch import BatchEstimate, PackedBatch, pack
 from model.inference.boxes import Box, as_box
 from model.inference.choices import Precision, RefineMode, should_refine
@@ -72,7 +79,8 @@ def normalise_crop(crop: np.ndarray) -> torch.Tensor:
 
 def crop_view(image: np.ndarray, box: Box, full_size: tuple[int, int],
               input_size: int) -> tuple[torch.Tensor, CropTransform]:
-    """The network's input of one view: the square ``BOX_EXPAND`` x `box` crop.
+    """The network's input of one view: the square ``BOX_EXPAND`` x `box` crop, grey
+    (`PAD_VALUE`) beyond the image.
 
     Args:
         image: (h, w, 3) uint8 RGB, possibly a reduced decode of the (W, H) = `full_size`
@@ -97,7 +105,7 @@ def crop_view(image: np.ndarray, box: Box, full_size: tuple[int, int],
             ((cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5),
             transform.size * (sx + sy) / 2.0, input_size,
         )
-    return normalise_crop(crop_image(image, crop_transform)), transform
+    return normalise_crop(crop_image(image, crop_transform, PAD_VALUE)), transform
 
 
 class Predictor:

@@ -11,7 +11,7 @@ from model.cli import main as cli_main
 from model.config import AppearanceConfig, PoseConfig, RigConfig, SynthConfig
 from model.data import synthetic
 from model.data.collate import collate_multiview
-from model.data.crop import CropTransform, points_to_crop
+from model.data.crop import PAD_VALUE, CropTransform, points_to_crop
 from model.data.render import Renderer
 from model.data.shards import ShardError, ShardReader, SyntheticMultiView, decode_jpeg
 from model.data.synthetic import SynthAssets, SynthError, generate_sample, write_dataset
@@ -222,7 +222,7 @@ def test_worker_count_does_not_change_the_bytes(dataset_dir: Path, tmp_path: Pat
 
 
 def test_close_up_views_are_cut_by_the_frame(assets: SynthAssets, renderer: Renderer) -> None:
-    """A close-up's crop is drawn around the whole body, black beyond the image's bottom edge,
+    """A close-up's crop is drawn around the whole body, grey beyond the image's bottom edge,
     and its joints below that edge are not visible."""
     from model.data.crop import inside_image
 
@@ -243,5 +243,5 @@ def test_close_up_views_are_cut_by_the_frame(assets: SynthAssets, renderer: Rend
         t = CropTransform(tuple(a["crop_center"][j]), side, crop.shape[0])
         outside = ~inside_image(t, (w, h))
         assert outside.any()
-        # black, as a photo's crop is padded (up to JPEG's ringing at the edge)
-        assert np.median(crop[outside]) <= 2 < np.median(crop[~outside])
+        # grey, as the service pads a photo's crop (up to JPEG's ringing at the edge)
+        assert abs(float(np.median(crop[outside])) - PAD_VALUE) <= 3
