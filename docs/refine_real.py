@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT / "docs"))
 
 from keypoints_real import licensed_photos, local_photos  # noqa: E402
 
-from model.data.crop import CropTransform, crop_image, points_to_crop  # noqa: E402
+from model.data.crop import PAD_VALUE, CropTransform, crop_image, points_to_crop  # noqa: E402
 from model.inference import ModelSpec, Predictor  # noqa: E402
 from model.inference.cli import draw_overlay  # noqa: E402
 
@@ -91,7 +91,7 @@ def row(predictor: Predictor, caption: str, image: np.ndarray) -> np.ndarray:
         _panel(_keypoints(image, points, presence),
                f"{caption.split(' (')[0]}\ntruncated {str(view.truncated).lower()}, "
                f"people {view.people_detected}"),
-        _panel(_keypoints(crop_image(image, transform), points, presence, transform),
+        _panel(_keypoints(crop_image(image, transform, PAD_VALUE), points, presence, transform),
                "the crop read, with the\npoints outside the image"),
         _panel(draw_overlay(image, network, network.views[0]), "network (demo, synthetic-only)"),
         _panel(draw_overlay(image, refined, refined.views[0]),
