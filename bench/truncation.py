@@ -21,7 +21,7 @@ outside the image) and where it is not; and how many people the detector reporte
 ``--fill`` pads the crop beyond the image with another grey level (0: black, as before) than
 the Predictor's `model.data.crop.PAD_VALUE`: inference-side levers.
 
-    /work/wt/heavy .venv/bin/python bench/truncation.py --cut data/cut_full \
+    nice .venv/bin/python bench/truncation.py --cut data/cut_full \
         --whole data/whole_full --out bench/results/truncation.md
 """
 
@@ -124,6 +124,8 @@ def mpjpe(err: torch.Tensor, weight: torch.Tensor | None = None) -> float:
 
 def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
            args: argparse.Namespace, seconds: float) -> str:
+    network = ("The demo network (`model/assets/uhmr_demo.safetensors`)"
+               if args.checkpoint is None else f"`{args.checkpoint}`")
     lines = [
         "# Bodies cut by the frame (close-ups) against the same samples whole",
         "",
@@ -135,11 +137,12 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
         f"Command: `python bench/truncation.py --cut {args.cut} --whole {args.whole} "
         f"--views {' '.join(map(str, args.views))} --crop {args.crop}"
         f"{'' if args.fill is None else f' --fill {args.fill}'}"
-        f"{'' if args.max_samples is None else f' --max-samples {args.max_samples}'} "
+        f"{'' if args.max_samples is None else f' --max-samples {args.max_samples}'}"
+        f"{'' if args.checkpoint is None else f' --checkpoint {args.checkpoint}'} "
         f"--out {args.out}`",
         "",
-        "The demo network (`model/assets/uhmr_demo.safetensors`) through the service's default "
-        "path on the full images (BlazePose, no box, `refine=keypoints`).",
+        f"{network} through the service's default path on the full images (BlazePose, no "
+        "box, `refine=keypoints`).",
         "",
         "| views | set | estimate | MPJPE all 17 (mm) | MPJPE visible (mm) | visible joints "
         "| all 17 vs whole | legs / trunk, head / arms (mm) "
@@ -202,6 +205,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cut", required=True, help="the close-up set (with full images)")
     parser.add_argument("--whole", required=True, help="the same rig and seed, whole bodies")
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="our checkpoint (.safetensors); default: the demo network")
     parser.add_argument("--views", type=int, nargs="+", default=[1, 4])
     parser.add_argument("--max-samples", type=int, default=None)
     parser.add_argument("--crop", choices=("whole", "clipped"), default="whole",
@@ -216,7 +221,7 @@ def main() -> None:
     levers(args.crop, args.fill)
     args.load = os.getloadavg()
     started = time.perf_counter()
-    predictor = Predictor.from_spec(ModelSpec(detector="blazepose"))
+    predictor = Predictor.from_spec(ModelSpec(checkpoint=args.checkpoint, detector="blazepose"))
     seed = EvalConfig().seed
     whole = run_set(predictor, args.whole, args.views, seed, args.max_samples)
     cut = run_set(predictor, args.cut, args.views, seed, args.max_samples)

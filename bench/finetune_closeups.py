@@ -1,0 +1,58 @@
+"""Pilot: fine-tune the demo network on close-ups mixed with whole views (not shipped).
+
+Starts from `model/assets/uhmr_demo.safetensors` with `configs/demo.yaml`'s network and losses,
+and trains on the datasets named by ``--data`` (comma-separated `uhmr synth` directories) with a
+small learning rate; ``--resume`` continues from OUT/state.pt (the trainer's exact resume).
+Writes OUT/final.safetensors at the last step. Its result and why it was not shipped:
+bench/results/truncation.md.
+
+    uhmr synth --config configs/synth_demo.json --rig <rig: num_views [8, 8],
+        visible_height [0.4, 1.0]> --out data/ft_cut --num-samples 400 --seed 401 --workers 2
+    uhmr synth --config configs/synth_demo.json --views 8 8 --out data/ft_whole \\
+        --num-samples 400 --seed 402 --workers 2
+    nice .venv/bin/python bench/finetune_closeups.py --out runs/ft_pilot --steps 1500
+"""
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from model.training import builders  # noqa: E402
+from model.training.experiment import load_experiment  # noqa: E402
+from model.training.trainer import Trainer  # noqa: E402
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--data", default="data/ft_cut,data/ft_whole")
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--lr", type=float, default=2e-4)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--resume", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    config = load_experiment(ROOT / "configs" / "demo.yaml", [
+        f"train.train_data={args.data}", "train.val_data=", f"train.lr={args.lr}",
+        "train.warmup_steps=50", f"train.max_steps={args.steps}", "train.checkpoint_every=100",
+        "train.log_every=50"])
+    model, _ = builders.load_model(ROOT / "model" / "assets" / "uhmr_demo.safetensors")
+    train_set = builders.open_dataset(config.train.train_data, config.model.image_size)
+    trainer = Trainer(config, args.out, train_set, None, model=model, resume=args.resume,
+                      progress=False)
+    started = time.perf_counter()
+    trainer.fit()
+    logging.info("wall %.0f s, train clock %.0f s", time.perf_counter() - started,
+                 trainer.train_time_s)
+
+
+if __name__ == "__main__":
+    main()
