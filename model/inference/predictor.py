@@ -31,7 +31,14 @@ import numpy as np
 import torch
 
 from model.body.smpl import SMPL
-from model.data.crop import IMAGENET_MEAN, IMAGENET_STD, CropTransform, crop_image, square_box
+from model.data.crop import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    PAD_VALUE,
+    CropTransform,
+    crop_image,
+    square_box,
+)
 from model.inference.batch import BatchEstimate, PackedBatch, pack
 from model.inference.boxes import Box, as_box
 from model.inference.choices import Precision, RefineMode, should_refine
@@ -72,7 +79,8 @@ def normalise_crop(crop: np.ndarray) -> torch.Tensor:
 
 def crop_view(image: np.ndarray, box: Box, full_size: tuple[int, int],
               input_size: int) -> tuple[torch.Tensor, CropTransform]:
-    """The network's input of one view: the square ``BOX_EXPAND`` x `box` crop.
+    """The network's input of one view: the square ``BOX_EXPAND`` x `box` crop, grey
+    (`PAD_VALUE`) beyond the image.
 
     Args:
         image: (h, w, 3) uint8 RGB, possibly a reduced decode of the (W, H) = `full_size`
@@ -97,7 +105,7 @@ def crop_view(image: np.ndarray, box: Box, full_size: tuple[int, int],
             ((cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5),
             transform.size * (sx + sy) / 2.0, input_size,
         )
-    return normalise_crop(crop_image(image, crop_transform)), transform
+    return normalise_crop(crop_image(image, crop_transform, PAD_VALUE)), transform
 
 
 class Predictor:
@@ -264,7 +272,9 @@ class Predictor:
         with_keypoints: bool = False,
         refine: bool = False,
     ) -> PreparedRequest:
-        """Choose each view's box (given, detected or the full image) and crop it.
+        """Choose each view's box (given, detected or the full image) and crop it (around the
+        whole body's box where the keypoint model detected it, also past the image's edge:
+        `model.inference.locate`).
 
         Args:
             images: V images, each (h, w, 3) uint8 RGB, EXIF orientation already applied.
@@ -313,10 +323,11 @@ class Predictor:
             if before_view is not None:
                 before_view("detection")
             given = None if boxes is None else boxes[i]
-            box, source, seen = locate_person(image, given, (w, h), i, self.keypoints,
-                                              self.detector, with_keypoints or refine)
-            crop, transform = crop_view(image, box, (w, h), self.input_size)
-            views.append(PreparedView(crop, transform, box, source, (w, h), seen))
+            found = locate_person(image, given, (w, h), i, self.keypoints, self.detector,
+                                  with_keypoints or refine)
+            crop, transform = crop_view(image, found.crop_box, (w, h), self.input_size)
+            views.append(PreparedView(crop, transform, found.box, found.source, (w, h),
+                                      found.keypoints, found.truncated, found.people))
         return PreparedRequest(tuple(views), refine=refine)
 
     # ---- the batched forward pass -------------------------------------------------------
