@@ -14,26 +14,35 @@ work on it (`Ticket.check`); the batcher drops an expired request unstarted; and
 answers 504 at the deadline (plus `DEADLINE_MARGIN_S`) whatever the app is doing, cancelling
 what is left. A client that disconnects cancels its request the same way.
 
-Shedding by forecast: the admission keeps a moving average of the seconds a view costs at the
-bottleneck (the forward pass per view, or decoding per view over the decoding threads,
-whichever is larger, both measured on served requests). A request whose views, behind the views
-already in flight, would finish after its deadline is refused with 429 before it is decoded:
-under a burst the service spends its time on requests that can still make it.
+Shedding by forecast (`service.forecast`): each request's cost on its path (its views times
+each stage's learned CPU seconds a view) is planned once its views, boxes and options are known
+(`Ticket.plan`), and the work admitted ahead of it (the planned work not yet done of the
+requests with earlier deadlines, and a typical request's for those not yet planned) is turned
+into seconds by the machine's parallelism. A request that would then finish past
+`HEADROOM` x its remaining time is refused with 429 before it is decoded, its Retry-After the
+seconds until the work ahead has drained enough; the door refuses the same way before the body
+is read, with a typical request's plan. The admitted work runs in deadline order
+(`service.scheduling.DeadlinePool`, the batcher's FIFO queue), so what is admitted finishes.
 """
 
 import asyncio
+import math
 import time
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Literal
 
 from service.errors import ServiceError
+from service.forecast import Costs, CostStage, Forecast, Path, Work, add, total
 from service.metrics import Metrics
 from service.stages import Stage
 
 DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at the latest
+# Plan to finish within this fraction of the remaining time: the forecast leaves out what
+# runs on the event loop (receiving and parsing bodies, answering) and the batcher's wait.
+HEADROOM = 0.8
+MAX_RETRY_AFTER_S = 60
 
 
 class Expired(Exception):
@@ -64,6 +73,8 @@ class Ticket:
     views: int = 0
     stage: Stage = Stage.RECEIVING
     cancelled: bool = False  # the client disconnected
+    left: Work | None = None  # planned CPU seconds of the stages not yet done; None: unplanned
+    planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
 
     def remaining(self) -> float:
         return self.deadline - time.monotonic()
@@ -87,9 +98,13 @@ class Ticket:
     def add_bytes(self, n: int) -> None:
         self.admission.add_bytes(self, n)
 
-    async def add_views(self, n: int) -> None:
-        """Count the request's views (see `Admission.add_views`)."""
-        await self.admission.add_views(self, n)
+    async def plan(self, path: Path, views: int) -> None:
+        """Count the request's views and plan its work (see `Admission.plan`)."""
+        await self.admission.plan(self, path, views)
+
+    def done(self, stage: CostStage, cpu_s: float, units: int) -> None:
+        """The request's `stage` took `cpu_s` CPU seconds for `units` views (or 1 request)."""
+        self.admission.done(self, stage, cpu_s, units)
 
 
 @dataclass
@@ -102,40 +117,81 @@ class Admission:
     timeout_s: float
     retry_after_s: int
     max_waiting: int = 0
-    decode_threads: int = 1
+    forecast: Forecast = field(default_factory=lambda: Forecast(cores=1, prepare_threads=1))
     metrics: Metrics = field(default_factory=Metrics)
 
     def __post_init__(self) -> None:
         self.requests = 0
         self.views = 0
         self.bytes = 0
-        self._cost: dict[str, float] = {}  # moving average, seconds per view: decode, compute
-        self._views_per_request: float | None = None  # moving average of admitted requests
+        self.costs = Costs()
+        self._tickets: list[Ticket] = []  # admitted, in deadline order
+        self._typical: Work | None = None  # moving average of the planned requests' work
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
         self._view_room = asyncio.Event()  # set whenever views in flight are released
 
-    def observe(self, stage: Literal["decode", "compute"], seconds: float, views: int) -> None:
-        """Record what `views` views cost at `stage` (a served request's decode, a batch)."""
-        if views <= 0:
-            return
-        per_view = seconds / views
-        old = self._cost.get(stage)
-        self._cost[stage] = per_view if old is None else 0.8 * old + 0.2 * per_view
-        spv = self.seconds_per_view()
-        if spv is not None:
-            self.metrics.seconds_per_view.set(spv)
+    # ---- the forecast ---------------------------------------------------------------------
 
-    def seconds_per_view(self) -> float | None:
-        """The bottleneck's seconds per view, once a batch has been measured."""
-        if "compute" not in self._cost:
-            return None
-        return max(self._cost["compute"], self._cost.get("decode", 0.0) / self.decode_threads)
+    def seed(self, stage: CostStage, cpu_s: float, units: int) -> None:
+        """A measurement outside any request (the warm-up's)."""
+        self.costs.observe(stage, cpu_s, units)
+        self._show_costs()
 
-    def _busy(self, message: str, reason: str) -> ServiceError:
+    def done(self, ticket: Ticket, stage: CostStage, cpu_s: float, units: int) -> None:
+        """Learn `stage`'s cost from `ticket`'s measurement and take it off the work ahead."""
+        planned = ticket.planned.get(stage)
+        if planned is not None and planned > 0:
+            self.metrics.forecast_seconds.labels(stage=stage).inc(planned)
+            self.metrics.measured_seconds.labels(stage=stage).inc(cpu_s)
+            self.metrics.forecast_error.labels(stage=stage).observe(cpu_s / planned)
+        if ticket.left is not None:
+            ticket.left.pop(stage, None)
+        self.costs.observe(stage, cpu_s, units)
+        self._show_costs()
+
+    def _show_costs(self) -> None:
+        for stage, value in self.costs.per_unit.items():
+            self.metrics.stage_cost.labels(stage=stage).set(value)
+
+    def _ahead(self, before: float) -> tuple[Work, bool]:
+        """The work not yet done of the admitted requests with deadlines before `before`, and
+        whether there is any (unplanned ones counted at a typical request's plan)."""
+        ahead: Work = {}
+        any_ahead = False
+        for t in self._tickets:
+            if t.deadline >= before:
+                break
+            any_ahead = True
+            add(ahead, t.left if t.left is not None else (self._typical or {}))
+        return ahead, any_ahead
+
+    def _refusal(self, seconds: float, remaining: float, path: str) -> ServiceError:
+        """429 for a request forecast to finish in `seconds` with `remaining` left; its
+        Retry-After: when the work ahead will have drained enough for it to fit."""
+        self.metrics.admissions.labels(path=path, outcome="rejected").inc()
+        wait = math.ceil(seconds - HEADROOM * remaining)
+        retry = min(MAX_RETRY_AFTER_S, max(self.retry_after_s, wait))
+        return self._busy(f"the work ahead would take about {seconds:.1f} s, past this "
+                          "request's deadline", "deadline_forecast", retry)
+
+    def _busy(self, message: str, reason: str, retry_after_s: int | None = None
+              ) -> ServiceError:
         self.metrics.rejections.labels(reason=reason).inc()
+        retry = self.retry_after_s if retry_after_s is None else retry_after_s
         return ServiceError(429, "too_busy", f"the service is at capacity ({message}); "
                             "retry after Retry-After seconds", None,
-                            headers={"Retry-After": str(self.retry_after_s)})
+                            headers={"Retry-After": str(retry)})
+
+    def _door_forecast(self, position: int) -> float | None:
+        """Seconds until a request `position` places behind the door would be done, with a
+        typical request's plan for it and the waiters before it; None before any plan."""
+        if self._typical is None:
+            return None
+        ahead, _ = self._ahead(math.inf)
+        add(ahead, self._typical, position + 1)
+        return self.forecast.seconds(ahead)
+
+    # ---- the door ---------------------------------------------------------------------------
 
     def _full(self, declared_bytes: int) -> str | None:
         """Which in-flight limit a new request of `declared_bytes` would pass, or None."""
@@ -145,12 +201,13 @@ class Admission:
             return "inflight_bytes"
         return None
 
-    def _forecast_s(self, position: int) -> float | None:
-        """Seconds until a request `position` places behind the door is through, if known."""
-        spv = self.seconds_per_view()
-        if spv is None or self._views_per_request is None:
-            return None
-        return (self.views + (position + 1) * self._views_per_request) * spv
+    def _late_at_door(self, position: int, arrived: float, now: float) -> ServiceError | None:
+        """429 for a request at `position` at the door whose forecast misses its deadline."""
+        forecast = self._door_forecast(position)
+        remaining = self.timeout_s - (now - arrived)
+        if forecast is not None and forecast > HEADROOM * remaining:
+            return self._refusal(forecast, remaining, "unread")
+        return None
 
     async def wait_for_room(self, declared_bytes: int, arrived: float) -> None:
         """Return once a request that arrived at `arrived` may be admitted.
@@ -162,17 +219,17 @@ class Admission:
         leaves).
         """
         full = self._full(declared_bytes)
+        refusal = self._late_at_door(len(self._waiting), arrived, time.monotonic())
+        if refusal is not None:
+            raise refusal
         if full is None and not self._waiting:
             return
         if len(self._waiting) >= self.max_waiting:
             reason = "waiting_requests" if self.max_waiting or full is None else full
+            self.metrics.admissions.labels(path="unread", outcome="rejected").inc()
             raise self._busy(f"{self.requests} requests in flight and {len(self._waiting)} "
                              f"waiting, the limits are {self.max_requests} and "
                              f"{self.max_waiting}", reason)
-        forecast = self._forecast_s(len(self._waiting))
-        if forecast is not None and forecast > self.timeout_s - (time.monotonic() - arrived):
-            raise self._busy(f"the work ahead would take about {forecast:.1f} s, past this "
-                             "request's deadline", "deadline_forecast")
         waiter = _Waiter(asyncio.get_running_loop().create_future(), declared_bytes, arrived)
         self._waiting.append(waiter)
         self.metrics.waiting_requests.set(len(self._waiting))
@@ -193,11 +250,9 @@ class Admission:
         for position, waiter in enumerate(self._waiting):
             if waiter.wake.done():
                 continue
-            forecast = self._forecast_s(position)
-            if forecast is not None and forecast > self.timeout_s - (now - waiter.arrived):
-                waiter.wake.set_exception(self._busy(
-                    f"the work ahead would take about {forecast:.1f} s, past this request's "
-                    "deadline", "deadline_forecast"))
+            refusal = self._late_at_door(position, waiter.arrived, now)
+            if refusal is not None:
+                waiter.wake.set_exception(refusal)
             elif position == 0 and self._full(waiter.declared_bytes) is None:
                 waiter.wake.set_result(None)
 
@@ -206,6 +261,7 @@ class Admission:
         """Hold a ticket (deadline from `arrived`) until the request has been answered."""
         ticket = Ticket(self, arrived + self.timeout_s, self.timeout_s)
         self.requests += 1
+        self._enter(ticket)
         self.metrics.inflight.labels(stage=ticket.stage).inc()
         try:
             self.add_bytes(ticket, declared_bytes)
@@ -214,34 +270,50 @@ class Admission:
             self.requests -= 1
             self.views -= ticket.views
             self.bytes -= ticket.bytes
+            self._tickets.remove(ticket)
             self.metrics.inflight.labels(stage=ticket.stage).dec()
             self._update()
             self._view_room.set()
             self._wake()
+
+    def _enter(self, ticket: Ticket) -> None:
+        """Keep `_tickets` in deadline order (arrivals come almost always in order)."""
+        i = len(self._tickets)
+        while i > 0 and self._tickets[i - 1].deadline > ticket.deadline:
+            i -= 1
+        self._tickets.insert(i, ticket)
 
     def add_bytes(self, ticket: Ticket, n: int) -> None:
         self.bytes += n
         ticket.bytes += n
         self._update()
 
-    async def add_views(self, ticket: Ticket, n: int) -> None:
-        """Count `n` views of an admitted request, waiting while they would pass the views in
-        flight (its deadline bounds the wait); 429 when the forecast says they cannot make
-        it."""
+    # ---- the plan ---------------------------------------------------------------------------
+
+    async def plan(self, ticket: Ticket, path: Path, views: int) -> None:
+        """Count `views` views of an admitted request on `path` and plan its work, before any
+        is decoded: they wait while they would pass the views in flight (its deadline bounds
+        the wait); 429 when the forecast says they cannot make it."""
+        own = self.costs.plan(path, views)
         while True:
-            spv = self.seconds_per_view()
-            if spv is not None and self.views > 0 and (self.views + n) * spv > ticket.remaining():
-                raise self._busy(f"{self.views} views ahead would take about "
-                                 f"{self.views * spv:.1f} s, past this request's deadline",
-                                 "deadline_forecast")
-            if self.views == 0 or self.views + n <= self.max_views:
+            ahead, any_ahead = self._ahead(ticket.deadline)
+            remaining = ticket.remaining()
+            forecast = max(self.forecast.seconds(add(ahead, own)), self.forecast.serial(own))
+            if any_ahead and forecast > HEADROOM * remaining:
+                raise self._refusal(forecast, remaining, path.label)
+            if self.views == 0 or self.views + views <= self.max_views:
                 break
             self._view_room.clear()
             await self._view_room.wait()
-        self.views += n
-        ticket.views += n
-        old = self._views_per_request
-        self._views_per_request = n if old is None else 0.9 * old + 0.1 * n
+        self.metrics.admissions.labels(path=path.label, outcome="admitted").inc()
+        self.views += views
+        ticket.views += views
+        ticket.left, ticket.planned = dict(own), dict(own)
+        old = self._typical
+        self._typical = dict(own) if old is None else add(
+            {s: 0.9 * v for s, v in old.items()}, own, 0.1)
+        self.metrics.backlog.set(self.forecast.seconds(total(
+            t.left for t in self._tickets if t.left is not None)))
         self._update()
 
     def _update(self) -> None:

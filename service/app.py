@@ -9,7 +9,6 @@ import asyncio
 import logging
 import os
 from collections.abc import AsyncIterator
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 # OpenCV reads its decoder caps once, at import; images are decoded by Pillow, but keep cv2's
@@ -30,11 +29,14 @@ from service.admission import Admission  # noqa: E402
 from service.batching import Batcher  # noqa: E402
 from service.door import REQUEST_ID_HEADER, Door  # noqa: E402
 from service.errors import install_error_handlers  # noqa: E402
+from service.forecast import Forecast, usable_cores  # noqa: E402
 from service.metrics import Metrics  # noqa: E402
 from service.pipeline import forward  # noqa: E402
 from service.routes import health, pages, reconstruct  # noqa: E402
+from service.scheduling import DeadlinePool  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from service.state import ServiceState  # noqa: E402
+from service.warmup import seed_forecast  # noqa: E402
 
 logger = logging.getLogger("service")
 
@@ -54,11 +56,16 @@ def _load(state: ServiceState) -> None:
         logger.warning("!" * 80)
         logger.warning("SERVING %s", info["warning"])
         logger.warning("!" * 80)
+    # the forward pass keeps torch's intra-op threads busy on a CPU; a GPU's host thread waits
+    state.admission.forecast.forward_cores = (torch.get_num_threads()
+                                              if predictor.device.type == "cpu" else 1)
     if s.warmup:
         predictor.warm_up()
         _warm_up_exports(predictor.body)
     state.model_info = info
     state.predictor = predictor
+    if s.warmup:
+        seed_forecast(state, predictor)
 
 
 def _warm_up_exports(body: object) -> None:
@@ -109,8 +116,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     state = ServiceState(
         settings=settings,
         metrics=metrics,
-        prepare_pool=ThreadPoolExecutor(settings.prepare_threads,
-                                        thread_name_prefix="uhmr-prepare"),
+        prepare_pool=DeadlinePool(settings.prepare_threads, name="uhmr-prepare"),
+        admission=Admission(
+            max_requests=settings.max_inflight_requests, max_views=settings.max_inflight_views,
+            max_bytes=settings.max_inflight_bytes, timeout_s=settings.request_timeout_s,
+            retry_after_s=settings.retry_after_s, max_waiting=settings.max_waiting_requests,
+            forecast=Forecast(cores=usable_cores(), prepare_threads=settings.prepare_threads),
+            metrics=metrics),
     )
     state.batcher = Batcher(
         run_batch=partial(forward, state),
@@ -143,12 +155,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.mount("/static", pages.static_files(), name="static")
     # The one door (service.door): every request's id and last-resort 500; for /reconstruct the
     # count of answers, admission, the deadline and the body cap.
-    app.add_middleware(Door, admission=Admission(
-        max_requests=settings.max_inflight_requests, max_views=settings.max_inflight_views,
-        max_bytes=settings.max_inflight_bytes, timeout_s=settings.request_timeout_s,
-        retry_after_s=settings.retry_after_s, max_waiting=settings.max_waiting_requests,
-        decode_threads=settings.prepare_threads, metrics=metrics),
-        batcher=state.batcher, metrics=metrics, max_request_bytes=settings.max_request_bytes)
+    app.add_middleware(Door, admission=state.admission, batcher=state.batcher, metrics=metrics,
+                       max_request_bytes=settings.max_request_bytes)
     if settings.cors_origins:
         # Outermost: preflights are answered before admission or auth, and every answer
         # (a door's 429, a 401) carries the CORS headers a browser needs to read it.

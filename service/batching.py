@@ -8,11 +8,12 @@ split; a request larger than the budget runs alone. The batch runs on a dedicate
 the event loop stays free, and different view counts share one forward pass (the caller's
 ``run_batch`` pads them with a view mask).
 
-Backpressure: beyond ``max_queued_views`` a request waits for room in the queue until its
-deadline (its views are already decoded: refusing it would throw that work away; requests are
-refused at the door instead, see `service.admission`). A request whose deadline passes while
-waiting or queued is dropped without being computed (`DeadlineExceeded`). A batch that raises
-fails only its own requests (`BatchFailed`); the worker carries on.
+Backpressure: beyond ``max_queued_views`` a request waits for room in the queue, in arrival
+order, until its deadline (its views are already decoded: refusing it would throw that work
+away; requests are refused at the door instead, see `service.admission`). A request whose
+deadline passes while waiting or queued is dropped without being computed
+(`DeadlineExceeded`). A batch that raises fails only its own requests (`BatchFailed`); the
+worker carries on.
 """
 
 import asyncio
@@ -111,6 +112,7 @@ class Batcher(Generic[P, R]):
         self._arriving = 0  # requests being received or decoded, see `arriving`
         self._wakeup = asyncio.Event()
         self._room = asyncio.Event()  # set whenever the queue changes; waiters re-check
+        self._room_line: deque[object] = deque()  # requests waiting for room, in order
         self._worker: asyncio.Task[None] | None = None
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uhmr-infer")
 
@@ -155,13 +157,7 @@ class Batcher(Generic[P, R]):
         if self._worker is None:
             raise BatcherClosed("the inference worker is not running")
         deadline = time.monotonic() + timeout_s
-        while self._queued_views > 0 and self._queued_views + views > self.max_queued_views:
-            self._room.clear()
-            try:
-                await asyncio.wait_for(self._room.wait(), deadline - time.monotonic())
-            except TimeoutError:
-                self.metrics.expired.labels(stage=Stage.QUEUE, reason="deadline").inc()
-                raise DeadlineExceeded(computed=False) from None
+        await self._wait_for_room(views, deadline)
         loop = asyncio.get_running_loop()
         now = time.monotonic()
         job: _Job[P, R] = _Job(payload, views, now, deadline, loop.create_future())
@@ -185,6 +181,27 @@ class Batcher(Generic[P, R]):
         except asyncio.CancelledError:  # the client went away
             self._drop(job)
             raise
+
+    def _fits(self, views: int) -> bool:
+        return self._queued_views == 0 or self._queued_views + views <= self.max_queued_views
+
+    async def _wait_for_room(self, views: int, deadline: float) -> None:
+        """Wait, in arrival order, until `views` more views fit in the queue (a request that
+        comes while others wait goes behind them); `DeadlineExceeded` at `deadline`."""
+        if not self._room_line and self._fits(views):
+            return
+        place = object()
+        self._room_line.append(place)
+        try:
+            while self._room_line[0] is not place or not self._fits(views):
+                self._room.clear()
+                await asyncio.wait_for(self._room.wait(), deadline - time.monotonic())
+        except TimeoutError:
+            self.metrics.expired.labels(stage=Stage.QUEUE, reason="deadline").inc()
+            raise DeadlineExceeded(computed=False) from None
+        finally:
+            self._room_line.remove(place)
+            self._room.set()  # the next in line checks again
 
     def _drop(self, job: _Job[P, R]) -> None:
         if job.state == "queued" and job in self._queue:

@@ -11,6 +11,7 @@ from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, Info
 
 _LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0)
 _SIZE_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256)
+_RATIO_BUCKETS = (0.25, 0.5, 0.67, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5, 2.0, 4.0)
 
 
 @dataclass
@@ -65,9 +66,24 @@ class Metrics:
         self.expired = Counter("uhmr_expired", "requests dropped before a stage because their "
                                "deadline passed or their client left", ["stage", "reason"],
                                registry=r)
-        self.seconds_per_view = Gauge("uhmr_seconds_per_view_estimate",
-                                      "admission's forecast: bottleneck seconds per view",
-                                      registry=r)
+        # the forecast (service.forecast): stage costs, its error, the work admitted
+        self.stage_cost = Gauge("uhmr_stage_cost_seconds", "the forecast's CPU seconds per "
+                                "view (per request for mesh and respond), by stage", ["stage"],
+                                registry=r)
+        self.forecast_seconds = Counter("uhmr_forecast_seconds", "CPU seconds planned for the "
+                                        "stages requests then ran, by stage", ["stage"],
+                                        registry=r)
+        self.measured_seconds = Counter("uhmr_measured_seconds", "CPU seconds those stages "
+                                        "took, by stage", ["stage"], registry=r)
+        self.forecast_error = Histogram("uhmr_forecast_error_ratio", "a request's measured "
+                                        "over forecast CPU seconds, by stage", ["stage"],
+                                        buckets=_RATIO_BUCKETS, registry=r)
+        self.backlog = Gauge("uhmr_forecast_backlog_seconds", "the forecast seconds of the "
+                             "planned work admitted and not yet done", registry=r)
+        self.admissions = Counter("uhmr_admissions", "requests admitted or refused by the "
+                                  "forecast and the limits, by path (boxes|detection, +refine, "
+                                  "+mesh; unread: refused at the door)", ["path", "outcome"],
+                                  registry=r)
         self.late_results = Counter("uhmr_late_results", "requests whose batch finished after "
                                     "their deadline (computed, answered 504)", registry=r)
 

@@ -29,7 +29,7 @@ Every step takes what it needs as arguments (the app's `ServiceState`, the reque
 import asyncio
 import base64
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
@@ -51,6 +51,7 @@ from service.batching import (
     DeadlineExceeded,
 )
 from service.errors import ServiceError
+from service.forecast import Path, StageClock, Work
 from service.images import parse_boxes, view_error
 from service.settings import Settings
 from service.stages import Stage
@@ -100,6 +101,11 @@ class Options:
                 return answer
         return "json"
 
+    @property
+    def with_mesh(self) -> bool:
+        """Whether the answer carries a mesh: the GLB or OBJ file, or the JSON's GLB."""
+        return self.answer in ("glb", "obj") or (self.answer == "json" and self.mesh == "glb")
+
 
 @dataclass(frozen=True)
 class Received:
@@ -114,8 +120,8 @@ async def run(state: ServiceState, context: RequestContext, images: Sequence[Upl
     """Steps 2-8 of one admitted request, in order (step 1 ran at the door)."""
     start = time.monotonic()
     predictor = ready_predictor(state)
-    received = await receive(state.settings, context.ticket, images, options)
     refine = predictor.should_refine(options.refine, state.settings.refine)
+    received = await receive(state.settings, predictor, context.ticket, images, options, refine)
     prepared = await decode_and_detect(state, predictor, context.ticket, received, options,
                                        refine)
     reconstruction, info = await batch(state, context, prepared)
@@ -162,12 +168,13 @@ def ready_predictor(state: ServiceState) -> "Predictor":
     return state.predictor
 
 
-async def receive(settings: Settings, ticket: Ticket, images: Sequence[UploadFile],
-                  options: Options) -> Received:
-    """The request's files and boxes, once its views have room in flight.
+async def receive(settings: Settings, predictor: "Predictor", ticket: Ticket,
+                  images: Sequence[UploadFile], options: Options, refine: bool) -> Received:
+    """The request's files and boxes, once its work is planned.
 
-    FastAPI has parsed the multipart body into `images` (spooled files) by now; the views are
-    counted (`Ticket.add_views`: they may wait, or be refused with 429) before any file is read.
+    FastAPI has parsed the multipart body into `images` (spooled files) by now; the boxes are
+    parsed and the request's work planned on its path (`Ticket.plan`: its views may wait for
+    room in flight, or be refused with 429 by the forecast) before any file is read.
     """
     if options.answer in ("glb", "obj") and options.mesh == "none":
         raise ServiceError(406, "conflicting_options",
@@ -179,11 +186,29 @@ async def receive(settings: Settings, ticket: Ticket, images: Sequence[UploadFil
         raise ServiceError(422, "too_many_views",
                            f"got {len(images)} images; the limit is {settings.max_views}",
                            "images")
-    await ticket.add_views(len(images))
+    boxes = parse_boxes(options.boxes, len(images), settings.max_boxes_bytes)
+    await ticket.plan(request_path(predictor, boxes, options, refine), len(images))
     files = [await read_file(upload, i, settings.max_file_bytes)
              for i, upload in enumerate(images)]
-    boxes = parse_boxes(options.boxes, len(files), settings.max_boxes_bytes)
     return Received(files, boxes)
+
+
+def request_path(predictor: "Predictor", boxes: Sequence[Any] | None, options: Options,
+                 refine: bool) -> Path:
+    """The stages the request will run (`service.forecast.Path`), as `Predictor.prepare` and
+    `Predictor.run` will decide them."""
+    return Path(detection=runs_detection(predictor, boxes, options.keypoints, refine),
+                refinement=refine and predictor.refiner is not None, mesh=options.with_mesh)
+
+
+def runs_detection(predictor: "Predictor", boxes: Sequence[Any] | None, keypoints: bool,
+                   refine: bool) -> bool:
+    """Whether preparing the request runs a detector: on a view without a box, or the
+    keypoint model inside the given boxes (asked for keypoints, or refined)."""
+    unboxed = boxes is None or any(b is None for b in boxes)
+    has_keypoints = predictor.keypoints is not None
+    return (unboxed and (has_keypoints or predictor.detector is not None)) or (
+        has_keypoints and (keypoints or refine))
 
 
 async def read_file(upload: UploadFile, index: int, max_bytes: int) -> bytes:
@@ -207,36 +232,42 @@ async def read_file(upload: UploadFile, index: int, max_bytes: int) -> bytes:
 async def decode_and_detect(state: ServiceState, predictor: "Predictor", ticket: Ticket,
                             received: Received, options: Options,
                             refine: bool) -> "PreparedRequest":
-    """Steps 3 and 4 on the prepare pool, never on the event loop; their cost per view feeds
-    the admission's forecast. 504 when the deadline passes (or the client leaves) first."""
+    """Steps 3 and 4 on the prepare pool (in deadline order), never on the event loop; their
+    CPU seconds feed the forecast. 504 when the deadline passes (or the client leaves) first."""
     ticket.move(Stage.DECODING)
-    loop = asyncio.get_running_loop()
     try:
-        prepared, seconds = await loop.run_in_executor(
-            state.prepare_pool, prepare, predictor, state.settings, ticket, received,
+        prepared, spent = await state.prepare_pool.run(
+            ticket.deadline, prepare, predictor, state.settings, ticket.check, received,
             options.keypoints, refine)
     except Expired as e:
         raise late(state.settings, f"before {e.stage}") from e
-    ticket.admission.observe("decode", seconds, len(received.files))
+    for stage, cpu_s in spent.items():
+        ticket.done(stage, cpu_s, len(received.files))
     return prepared
 
 
-def prepare(predictor: "Predictor", settings: Settings, ticket: Ticket, received: Received,
-            with_keypoints: bool, refine: bool) -> "tuple[PreparedRequest, float]":
-    """Decode, detect and crop every view (prepare pool); and the seconds it took.
+def prepare(predictor: "Predictor", settings: Settings, check: Callable[[Stage], None] | None,
+            received: Received, with_keypoints: bool, refine: bool
+            ) -> "tuple[PreparedRequest, Work]":
+    """Decode, detect and crop every view (prepare pool); and the CPU seconds of each stage.
 
     `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
     reduced DCT scale when the view's crop does not need every pixel; boxes and results stay
-    in full-image pixels. The ticket is checked before each view's decoding and detection,
-    once each: a request whose deadline passed (or whose client left) while it waited for
-    this thread is not decoded at all.
+    in full-image pixels. `check` (the ticket's) runs before each view's decoding and
+    detection, once each: a request whose deadline passed (or whose client left) while it
+    waited for this thread is not decoded at all. On a path without detection the crop's cost
+    counts as decoding's.
     """
     from model.inference import InferenceError
 
-    def before_view(stage: str) -> None:  # the Predictor names the stage: decoding, detection
-        ticket.check(Stage(stage))
+    detects = runs_detection(predictor, received.boxes, with_keypoints, refine)
+    clock = StageClock(None if detects else {"detection": "decoding"})
 
-    start = time.monotonic()
+    def before_view(stage: str) -> None:  # the Predictor names the stage: decoding, detection
+        if check is not None:
+            check(Stage(stage))
+        clock.mark(stage)
+
     try:
         prepared = predictor.prepare_files(received.files, received.boxes,
                                            max_pixels=settings.max_image_pixels,
@@ -244,7 +275,7 @@ def prepare(predictor: "Predictor", settings: Settings, ticket: Ticket, received
                                            with_keypoints=with_keypoints, refine=refine)
     except InferenceError as e:
         raise view_error(e) from e
-    return prepared, time.monotonic() - start
+    return prepared, clock.stop()
 
 
 def late(settings: Settings, when: str) -> ServiceError:
@@ -269,7 +300,7 @@ async def batch(state: ServiceState, context: RequestContext,
     try:
         ticket.check(Stage.QUEUE)
         ticket.move(Stage.QUEUE)
-        reconstruction, info = await state.batcher.submit(
+        (reconstruction, share), info = await state.batcher.submit(
             prepared, prepared.num_views, ticket.remaining(), arrival=context.arrival)
     except Expired as e:
         raise late(s, f"before {e.stage}") from e
@@ -280,21 +311,35 @@ async def batch(state: ServiceState, context: RequestContext,
     except BatcherClosed as e:
         raise ServiceError(503, "not_ready", str(e),
                            headers={"Retry-After": str(s.retry_after_s)}) from e
-    ticket.admission.observe("compute", info.compute_s, info.batch_views)
+    for stage, cpu_s in share.items():
+        ticket.done(stage, cpu_s, prepared.num_views)
     return reconstruction, info
 
 
 # ---- 6, 7. forward and refine (inference thread) -----------------------------------------
 
 
-def forward(state: ServiceState,
-            requests: "Sequence[PreparedRequest]") -> "list[Reconstruction]":
+def forward(state: ServiceState, requests: "Sequence[PreparedRequest]"
+            ) -> "list[tuple[Reconstruction, Work]]":
     """The batcher's ``run_batch``: one forward pass over the batch's requests (padded to the
     largest view count), then the refinement of those prepared with ``refine``, both in
-    `Predictor.run`. Called on the inference thread, one batch at a time."""
+    `Predictor.run`. Called on the inference thread, one batch at a time. Each request's
+    result comes with its share of the batch's CPU seconds (by its views) for the forecast."""
     if state.predictor is None:
         raise RuntimeError("the model is not loaded")
-    return state.predictor.run(requests)
+    clock = StageClock()
+    results = state.predictor.run(requests, mark=clock.mark)
+    spent = clock.stop()
+    forward_s = spent.get("forward", 0.0) * state.admission.forecast.forward_cores
+    views = sum(r.num_views for r in requests)
+    refined = sum(r.num_views for r in requests if r.refine)
+    shares: list[Work] = []
+    for r in requests:
+        share: Work = {"forward": forward_s * r.num_views / views}
+        if r.refine and refined:
+            share["refinement"] = spent.get("refinement", 0.0) * r.num_views / refined
+        shares.append(share)
+    return list(zip(results, shares, strict=True))
 
 
 # ---- 8. respond (prepare pool, then the event loop) --------------------------------------
@@ -304,11 +349,11 @@ async def respond(state: ServiceState, ticket: Ticket, reconstruction: "Reconstr
                   info: BatchInfo, options: Options, start: float) -> Response:
     """The answer: the GLB itself (with the timing in headers) or the JSON body."""
     ticket.move(Stage.RESPONDING)
-    loop = asyncio.get_running_loop()
     assert state.predictor is not None  # it served the batch
-    content, timing = await loop.run_in_executor(
-        state.prepare_pool, encode_answer, reconstruction, options, info, model_block(state),
+    content, timing, cpu_s = await state.prepare_pool.run(
+        ticket.deadline, encode_measured, reconstruction, options, info, model_block(state),
         start, state.predictor.body)
+    ticket.done("mesh" if options.with_mesh else "respond", cpu_s, 1)
     state.metrics.request_seconds.observe(timing["total_ms"] / 1000.0)
     if options.answer != "json":
         headers = {
@@ -349,6 +394,13 @@ def encode_answer(reconstruction: "Reconstruction", options: Options, info: Batc
     body["batch"] = {"requests": info.batch_requests, "views": info.batch_views}
     body["model"] = model
     return encode_response(body), timing
+
+
+def encode_measured(*args: Any) -> tuple[bytes, dict[str, float], float]:
+    """`encode_answer` (same arguments), and the CPU seconds it took on this thread."""
+    cpu_start = time.thread_time()
+    content, timing = encode_answer(*args)
+    return content, timing, time.thread_time() - cpu_start
 
 
 def export_file(answer: Answer, reconstruction: "Reconstruction",

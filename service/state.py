@@ -2,20 +2,22 @@
 
 import asyncio
 import hmac
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from service.admission import Admission
 from service.errors import ServiceError
 from service.metrics import Metrics
+from service.scheduling import DeadlinePool
 from service.settings import Settings
 
 if TYPE_CHECKING:
     from model.inference import Predictor, PreparedRequest, Reconstruction
     from service.batching import Batcher
+    from service.forecast import Work
 
 
 @dataclass
@@ -24,8 +26,9 @@ class ServiceState:
 
     settings: Settings
     metrics: Metrics
-    prepare_pool: ThreadPoolExecutor
-    batcher: "Batcher[PreparedRequest, Reconstruction]" = field(init=False)
+    prepare_pool: DeadlinePool
+    admission: Admission
+    batcher: "Batcher[PreparedRequest, tuple[Reconstruction, Work]]" = field(init=False)
     predictor: "Predictor | None" = None
     model_info: dict[str, Any] = field(default_factory=dict)
     ready: bool = False

@@ -100,6 +100,10 @@ def crop_view(image: np.ndarray, box: Box, full_size: tuple[int, int],
     return normalise_crop(crop_image(image, crop_transform)), transform
 
 
+def _no_mark(step: str) -> None:
+    """`Predictor.run`'s step marks when nobody keeps the clock."""
+
+
 class Predictor:
     """Runs a U-HMR network and a body model on requests of any view counts.
 
@@ -322,15 +326,25 @@ class Predictor:
     # ---- the batched forward pass -------------------------------------------------------
 
     @torch.inference_mode()
-    def run(self, requests: Sequence[PreparedRequest]) -> list[Reconstruction]:
+    def run(self, requests: Sequence[PreparedRequest],
+            mark: Callable[[str], None] | None = None) -> list[Reconstruction]:
         """One forward pass over all requests (padded to the largest view count), in steps
         that pass frozen dataclasses (`model.inference.batch`): pack, forward, refine, pose,
-        unpack."""
+        unpack.
+
+        `mark`, given, is called with ``"forward"`` before the packing and the network and
+        again before the read-out (pose, unpack), and with ``"refinement"`` before the fit:
+        the service's clock of each step's cost (`service.forecast`).
+        """
         if not requests:
             return []
+        step = mark if mark is not None else _no_mark
+        step("forward")
         batch = pack(requests, self.input_size)
         network = self.forward(batch)
+        step("refinement")
         refined = refine(self.refiner, requests, network, batch.frames, batch.view_mask)
+        step("forward")
         posed = pose(self.body, self.device, refined.estimate, batch.frames)
         return unpack(requests, refined, posed, batch.frames, self._faces)
 

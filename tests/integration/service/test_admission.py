@@ -3,6 +3,7 @@
 import asyncio
 import threading
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -48,10 +49,10 @@ def test_deadline_in_the_queue_gets_504_and_is_not_computed(
         batches: list[int] = []
         release = threading.Event()
 
-        def slow_run(requests: list[object]) -> object:
+        def slow_run(requests: list[object], mark: Any = None) -> object:
             batches.append(len(requests))
             release.wait(10)  # hold the worker past both deadlines: until both have answers
-            return real_run(requests)
+            return real_run(requests, mark)
 
         monkeypatch.setattr(predictor, "run", slow_run)
 
@@ -93,11 +94,11 @@ def test_a_failing_batch_fails_its_requests_and_the_service_stays_ready(
         real_run = predictor.run
         calls = {"n": 0}
 
-        def flaky_run(requests: object) -> object:
+        def flaky_run(requests: object, mark: Any = None) -> object:
             calls["n"] += 1
             if calls["n"] == 1:
                 raise RuntimeError("simulated out-of-memory")
-            return real_run(requests)
+            return real_run(requests, mark)
 
         monkeypatch.setattr(predictor, "run", flaky_run)
         r = httpx.post(url + "/reconstruct", files=upload_files(2), timeout=30)

@@ -30,9 +30,9 @@ def _counting(monkeypatch: pytest.MonkeyPatch, predictor: Any) -> dict[str, int]
         counts["decoded"] += 1
         return real_decode(*args, **kwargs)
 
-    def run(requests: Any) -> Any:
+    def run(requests: Any, mark: Any = None) -> Any:
         counts["computed"] += sum(r.num_views for r in requests)
-        return real_run(requests)
+        return real_run(requests, mark)
 
     monkeypatch.setattr(module, "decode_image", decode)
     monkeypatch.setattr(predictor, "run", run)
@@ -198,9 +198,9 @@ def test_a_burst_is_answered_within_the_limits(tiny_body: Path,
         real_run = app_state.predictor.run
         batch_views: list[int] = []
 
-        def run(requests: Any) -> Any:
+        def run(requests: Any, mark: Any = None) -> Any:
             batch_views.append(sum(r.num_views for r in requests))
-            return real_run(requests)
+            return real_run(requests, mark)
 
         monkeypatch.setattr(app_state.predictor, "run", run)
 

@@ -107,14 +107,14 @@ def test_concurrent_mixed_requests_all_succeed_and_share_batches(
     batcher, real_run = app_state.batcher, app_state.predictor.run
     gate = {"first": True, "all_queued": False}
 
-    def run(requests: Any) -> Any:
+    def run(requests: Any, mark: Any = None) -> Any:
         if gate.pop("first", False):
             own = sum(r.num_views for r in requests)
             guard = time.monotonic() + 60.0  # a hang guard, not an ordering
             while batcher.queued_views + own < sum(counts) and time.monotonic() < guard:
                 time.sleep(0.01)
             gate["all_queued"] = batcher.queued_views + own == sum(counts)
-        return real_run(requests)
+        return real_run(requests, mark)
 
     monkeypatch.setattr(app_state.predictor, "run", run)
 

@@ -5,16 +5,21 @@ import time
 
 import pytest
 
-from service.admission import Admission, Expired
+from service.admission import HEADROOM, Admission, Expired
 from service.errors import ServiceError
+from service.forecast import Forecast, Path
 from service.metrics import Metrics
 from tests.support.waiting import wait_until_async
+
+BOXES = Path(detection=False, refinement=False, mesh=False)
+DEFAULT = Path(detection=True, refinement=True, mesh=False)
 
 
 def _admission(**kw: float) -> Admission:
     args = {"max_requests": 2, "max_views": 10, "max_bytes": 1000, "timeout_s": 1.0,
-            "retry_after_s": 1, "decode_threads": 2} | kw
-    return Admission(metrics=Metrics(), **args)  # type: ignore[arg-type]
+            "retry_after_s": 1} | kw
+    return Admission(metrics=Metrics(), forecast=Forecast(cores=2, prepare_threads=2),
+                     **args)  # type: ignore[arg-type]
 
 
 def test_limits_and_release() -> None:
@@ -24,9 +29,9 @@ def test_limits_and_release() -> None:
             assert a._full(300) is None
             with a.admit(300, time.monotonic()) as t2:
                 assert a._full(10) == "inflight_requests"
-                await t1.add_views(6)
+                await t1.plan(BOXES, 6)
                 with pytest.raises(TimeoutError):  # 6 + 5 > 10 views: t2 waits for room
-                    await asyncio.wait_for(t2.add_views(5), 0.1)
+                    await asyncio.wait_for(t2.plan(BOXES, 5), 0.1)
             assert a._full(500) == "inflight_bytes"  # 600 + 500 bytes > 1000
         assert (a.requests, a.views, a.bytes) == (0, 0, 0)
 
@@ -38,9 +43,9 @@ def test_views_wait_for_room_and_go_when_it_frees() -> None:
         a = _admission(max_views=10)
         first = a.admit(0, time.monotonic())
         t1 = first.__enter__()
-        await t1.add_views(8)
+        await t1.plan(BOXES, 8)
         with a.admit(0, time.monotonic()) as t2:
-            waiting = asyncio.create_task(t2.add_views(5))
+            waiting = asyncio.create_task(t2.plan(BOXES, 5))
             await asyncio.sleep(0.05)  # under test: 0.05 s in which the 5 views must not go
             assert not waiting.done()
             first.__exit__(None, None, None)  # the first request answered: 8 views freed
@@ -77,18 +82,74 @@ def test_the_door_queues_in_order_and_refuses_beyond_the_waiting_room() -> None:
 
 def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
     async def main() -> None:
-        a = _admission(max_views=100)
-        a.observe("compute", 0.5, 5)  # 0.1 s a view at the forward pass
-        a.observe("decode", 0.1, 5)  # 0.02 s a view per thread: not the bottleneck
-        assert a.seconds_per_view() == pytest.approx(0.1)
+        a = _admission(max_views=100, max_requests=10)
+        a.seed("decoding", 0.01, 1)  # CPU seconds a view
+        a.seed("detection", 0.09, 1)
+        a.seed("forward", 0.02, 1)
+        a.seed("refinement", 0.04, 1)
+        a.seed("respond", 0.0, 1)
+        # the default path: 0.16 CPU s a view on 2 cores = 0.08 s a view; the boxes path 0.015
         with a.admit(0, time.monotonic()) as t1:
-            await t1.add_views(5)  # nothing ahead: always admitted
+            await t1.plan(DEFAULT, 8)  # 0.64 s: nothing ahead, admitted
             with a.admit(0, time.monotonic()) as t2:
-                with pytest.raises(ServiceError, match="deadline"):
-                    await t2.add_views(6)  # (5 + 6) x 0.1 s > 1 s
-                await t2.add_views(4)  # (5 + 4) x 0.1 s fits
-        a.observe("decode", 20.0, 5)  # decoding becomes the bottleneck (2 threads share it)
-        assert a.seconds_per_view() == pytest.approx((0.8 * 0.02 + 0.2 * 4.0) / 2)
+                with pytest.raises(ServiceError, match="deadline") as refused:
+                    await t2.plan(DEFAULT, 3)  # (8 + 3) x 0.08 = 0.88 s > 0.8 x 1 s
+                assert refused.value.headers == {"Retry-After": "1"}
+                await t2.plan(BOXES, 8)  # 0.64 + 8 x 0.015 = 0.76 s fits
+                assert t2.left == pytest.approx({"decoding": 0.08, "forward": 0.16,
+                                                 "respond": 0.0})
+            t1.done("detection", 0.72, 8)  # its detection measured, off the work ahead
+            assert "detection" not in (t1.left or {})
+            assert a.costs.per_unit["detection"] == pytest.approx(0.8 * 0.09 + 0.2 * 0.09)
+        assert a.metrics.admissions.labels(path="detection+refine",
+                                           outcome="rejected")._value.get() == 1
+
+    asyncio.run(main())
+
+
+def test_only_work_with_earlier_deadlines_counts_ahead() -> None:
+    async def main() -> None:
+        a = _admission(max_views=100, max_requests=10, timeout_s=1.0)
+        a.seed("decoding", 0.1, 1)
+        a.seed("forward", 0.0, 1)
+        a.seed("respond", 0.0, 1)
+        now = time.monotonic()
+        with a.admit(0, now) as first, a.admit(0, now + 0.5) as later:
+            await later.plan(BOXES, 10)  # 0.5 s, nothing ahead of it
+            await first.plan(BOXES, 10)  # earlier deadline: the later request is not ahead
+            assert first.left is not None
+
+    asyncio.run(main())
+
+
+def test_the_retry_after_is_when_the_work_ahead_has_drained() -> None:
+    async def main() -> None:
+        a = _admission(max_views=1000, max_requests=10, timeout_s=1.0)
+        a.seed("decoding", 0.2, 1)  # 0.1 s a view on 2 cores
+        a.seed("forward", 0.0, 1)
+        a.seed("respond", 0.0, 1)
+        with a.admit(0, time.monotonic()) as t1, a.admit(0, time.monotonic()) as t2:
+            await t1.plan(BOXES, 50)  # 5 s of work
+            with pytest.raises(ServiceError) as refused:
+                await t2.plan(BOXES, 1)  # 5.1 s forecast, 0.8 s of it fits
+            wait = float(refused.value.headers["Retry-After"])
+            assert wait == pytest.approx(5.1 - HEADROOM * 1.0, abs=1.0)  # ceil, and timing
+
+    asyncio.run(main())
+
+
+def test_the_door_refuses_by_a_typical_plan_before_the_body_is_read() -> None:
+    async def main() -> None:
+        a = _admission(max_views=1000, max_requests=10, timeout_s=1.0)
+        a.seed("decoding", 0.2, 1)
+        a.seed("forward", 0.0, 1)
+        a.seed("respond", 0.0, 1)
+        await a.wait_for_room(0, time.monotonic())  # no plan seen yet: nothing to forecast
+        with a.admit(0, time.monotonic()) as t1:
+            await t1.plan(BOXES, 5)  # a typical request: 0.5 s
+            with pytest.raises(ServiceError, match="deadline"):
+                await a.wait_for_room(0, time.monotonic())  # 0.5 + 0.5 s > 0.8 s
+        assert a.metrics.admissions.labels(path="unread", outcome="rejected")._value.get() == 1
 
     asyncio.run(main())
 

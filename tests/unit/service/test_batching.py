@@ -132,6 +132,29 @@ def test_a_full_queue_makes_requests_wait_for_room_until_their_deadline() -> Non
     assert all("e" not in batch for batch in rec.batches)  # expired while waiting: not computed
 
 
+def test_requests_waiting_for_room_enter_the_queue_in_arrival_order() -> None:
+    async def main() -> list[str]:
+        rec = Recorder()
+        b = _batcher(rec, max_queued_views=4, max_batch_views=4)
+        b.start()
+        rec.gate.clear()
+        running = asyncio.create_task(b.submit("a", 1, 10))
+        await wait_until_async(lambda: rec.entered == [["a"]], what='"a" computing')
+        full = asyncio.create_task(b.submit("b", 2, 10))
+        await wait_until_async(lambda: b.queued_views == 2, what='"b" queued')
+        big = asyncio.create_task(b.submit("c", 3, 10))  # 2 + 3 > 4: waits for room
+        await asyncio.sleep(0)
+        small = asyncio.create_task(b.submit("d", 1, 10))  # would fit beside b: waits behind c
+        await asyncio.sleep(0)
+        assert b.queued_views == 2  # d did not pass c
+        rec.gate.set()
+        await asyncio.gather(running, full, big, small)
+        await b.stop()
+        return [p for batch in rec.batches for p in batch]
+
+    assert asyncio.run(main()) == ["a", "b", "c", "d"]
+
+
 def test_expired_requests_are_not_computed() -> None:
     async def main() -> tuple[Recorder, list[object]]:
         rec = Recorder()

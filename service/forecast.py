@@ -1,0 +1,165 @@
+"""Admission's forecast: what a request costs on the path it takes, and when the work admitted
+ahead of it will be done.
+
+A request's path is which stages its options run (`Path`): every request is decoded, computed
+(the forward pass and the read-out) and answered; a view without a box (or a request asking for
+keypoints or refinement) also runs the keypoint model's detection; a refined request is fitted;
+a mesh answer builds a GLB or OBJ (its cost, ``mesh``, includes the rest of the answer,
+``respond`` otherwise). Each stage's cost is learned online (`Costs.observe`: a
+moving average of the CPU seconds it took per view, or per request for the answer), seeded by
+the warm-up (`service.warmup`), so the forecast knows the default path's 75 ms a view of
+detection and refinement from the first request on.
+
+Seconds are CPU seconds, read from the thread's own clock (`time.thread_time`): contention
+does not inflate them, so costs measured in a quiet warm-up and under a burst agree, and the
+forecast divides them by the parallelism that runs them (`Forecast.seconds`):
+
+- all the work ahead over the cores the process may use (the CPU bound),
+- the prepare pool's stages over its threads (each one core),
+- the inference thread's stages over the cores each uses (one worker, run serially).
+
+The largest of the three is the forecast; admission compares it with the request's remaining
+time (`service.admission`).
+"""
+
+import os
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Literal, get_args
+
+CostStage = Literal["decoding", "detection", "forward", "refinement", "mesh", "respond"]
+COST_STAGES: tuple[CostStage, ...] = get_args(CostStage)
+PER_REQUEST: frozenset[CostStage] = frozenset({"mesh", "respond"})  # cost per request, not view
+PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh", "respond"})
+SMOOTHING = 0.2  # weight of a new measurement in a stage's moving average
+
+Work = dict[CostStage, float]  # CPU seconds by stage
+
+
+@dataclass(frozen=True)
+class Path:
+    """Which stages a request runs, from its options and boxes."""
+
+    detection: bool  # the keypoint model runs on some view (no box, keypoints or refinement)
+    refinement: bool
+    mesh: bool  # the answer carries a GLB or OBJ
+
+    @property
+    def label(self) -> str:
+        """The ``path`` label of the admission counters: boxes|detection [+refine] [+mesh]."""
+        parts = ["detection" if self.detection else "boxes"]
+        parts += ["refine"] * self.refinement + ["mesh"] * self.mesh
+        return "+".join(parts)
+
+    def stages(self) -> tuple[CostStage, ...]:
+        return tuple(s for s in COST_STAGES
+                     if (s != "detection" or self.detection)
+                     and (s != "refinement" or self.refinement)
+                     and (s != "mesh" or self.mesh)
+                     and (s != "respond" or not self.mesh))
+
+
+def usable_cores() -> int:
+    """The CPUs this process may run on (its affinity; cgroup quotas are not read)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass
+class Costs:
+    """Each stage's moving average of CPU seconds per view (per request for `PER_REQUEST`)."""
+
+    per_unit: dict[CostStage, float] = field(default_factory=dict)
+
+    def observe(self, stage: CostStage, cpu_s: float, units: int) -> None:
+        if units <= 0:
+            return
+        value = cpu_s / units
+        old = self.per_unit.get(stage)
+        self.per_unit[stage] = value if old is None else (1 - SMOOTHING) * old + SMOOTHING * value
+
+    def plan(self, path: Path, views: int) -> Work:
+        """CPU seconds by stage for a request of `views` views on `path` (stages not yet
+        measured cost 0)."""
+        return {s: self.per_unit.get(s, 0.0) * (1 if s in PER_REQUEST else views)
+                for s in path.stages()}
+
+
+@dataclass
+class Forecast:
+    """Seconds until work is done, from its CPU seconds by stage and the parallelism.
+
+    Args:
+        cores: CPUs the process may use.
+        prepare_threads: the prepare pool's threads.
+        forward_cores: cores the forward pass keeps busy (torch's intra-op threads on a CPU;
+            1 on a GPU, whose host thread waits).
+    """
+
+    cores: int
+    prepare_threads: int
+    forward_cores: int = 1
+
+    def seconds(self, work: Mapping[CostStage, float]) -> float:
+        """When `work` (CPU seconds by stage, the caller's own included) is done, run in
+        deadline order on this machine: the largest of the CPU bound and the two pools'."""
+        total = sum(work.values())
+        prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
+        inference = sum(v / (self.forward_cores if s == "forward" else 1)
+                        for s, v in work.items() if s not in PREPARE_STAGES)
+        return max(total / self.cores, prepare / min(self.prepare_threads, self.cores),
+                   inference)
+
+    def serial(self, work: Mapping[CostStage, float]) -> float:
+        """How long one request's own `work` takes at the least: its stages run one after
+        another (its views are decoded and detected in one thread)."""
+        return sum(v / (self.forward_cores if s == "forward" else 1) for s, v in work.items())
+
+
+def add(into: Work, more: Mapping[CostStage, float], times: float = 1.0) -> Work:
+    """`into` += `times` x `more`, stage by stage (returns `into`)."""
+    for stage, value in more.items():
+        into[stage] = into.get(stage, 0.0) + times * value
+    return into
+
+
+def total(works: Iterable[Mapping[CostStage, float]]) -> Work:
+    out: Work = {}
+    for work in works:
+        add(out, work)
+    return out
+
+
+class StageClock:
+    """This thread's CPU seconds by stage, between marks: ``mark(stage)`` ends the stage
+    running (if any) and starts `stage`; `stop` ends the last and returns the spent work.
+
+    The prepare step marks it through the Predictor's ``before_view`` (``decoding``,
+    ``detection``), the forward pass through `Predictor.run`'s ``mark``.
+    """
+
+    def __init__(self, rename: Mapping[str, CostStage] | None = None) -> None:
+        self.spent: Work = {}
+        self._rename = rename or {}
+        self._stage: CostStage | None = None
+        self._start = time.thread_time()
+
+    def mark(self, stage: str) -> None:
+        now = time.thread_time()
+        if self._stage is not None:
+            self.spent[self._stage] = self.spent.get(self._stage, 0.0) + now - self._start
+        named = self._rename.get(stage, stage)
+        if named not in COST_STAGES:
+            raise ValueError(f"not a cost stage: {stage!r}")
+        self._stage = named
+        self._start = now
+
+    def stop(self) -> Work:
+        now = time.thread_time()
+        if self._stage is not None:
+            self.spent[self._stage] = self.spent.get(self._stage, 0.0) + now - self._start
+        self._stage = None
+        return self.spent

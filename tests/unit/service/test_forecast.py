@@ -1,0 +1,49 @@
+"""The forecast's parts: a request's path and plan, the parallelism bounds, the stage clock."""
+
+import time
+
+import pytest
+
+from service.forecast import Costs, Forecast, Path, StageClock
+
+
+def test_a_path_runs_the_stages_its_options_ask_for() -> None:
+    assert Path(False, False, False).stages() == ("decoding", "forward", "respond")
+    assert Path(True, True, True).stages() == ("decoding", "detection", "forward",
+                                               "refinement", "mesh")
+    assert Path(True, True, False).label == "detection+refine"
+    assert Path(False, False, True).label == "boxes+mesh"
+
+
+def test_a_plan_is_views_times_each_stage_and_once_for_the_answer() -> None:
+    costs = Costs()
+    costs.observe("detection", 0.5, 10)  # 0.05 a view
+    costs.observe("respond", 0.002, 1)
+    costs.observe("detection", 1.0, 10)  # moving average: 0.8 x 0.05 + 0.2 x 0.1
+    plan = costs.plan(Path(True, False, False), 4)
+    assert plan == pytest.approx({"decoding": 0.0, "detection": 4 * 0.06, "forward": 0.0,
+                                  "respond": 0.002})
+
+
+def test_the_forecast_is_the_tightest_of_the_cpu_and_the_pools() -> None:
+    f = Forecast(cores=2, prepare_threads=2, forward_cores=2)
+    assert f.seconds({"detection": 1.0, "forward": 1.0}) == pytest.approx(1.0)  # 2 CPU s, 2 cores
+    f1 = Forecast(cores=16, prepare_threads=2, forward_cores=2)
+    assert f1.seconds({"detection": 1.0, "forward": 1.0}) == pytest.approx(0.5)  # 2 threads
+    assert f1.seconds({"refinement": 3.0}) == pytest.approx(3.0)  # one inference thread
+    assert f1.serial({"detection": 1.0, "forward": 1.0}) == pytest.approx(1.5)
+
+
+def test_the_stage_clock_counts_this_threads_cpu_by_stage() -> None:
+    clock = StageClock({"detection": "decoding"})
+    clock.mark("decoding")
+    start = time.thread_time()
+    while time.thread_time() - start < 0.02:
+        pass
+    clock.mark("detection")  # renamed: counted as decoding
+    time.sleep(0.05)  # not CPU
+    spent = clock.stop()
+    assert list(spent) == ["decoding"]
+    assert 0.02 <= spent["decoding"] < 0.05
+    with pytest.raises(ValueError, match="not a cost stage"):
+        StageClock().mark("receiving")
