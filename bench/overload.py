@@ -1,31 +1,31 @@
-"""Bursts against the service: what is answered, how fast, and what the server spent.
+"""Bursts against the service on each request path: what is served, how fast, and what is refused.
 
-For each settings profile (`default`, and `tight`: the issue's UHMR_MAX_QUEUED_VIEWS=16,
-UHMR_MAX_BATCH_VIEWS=8, UHMR_REQUEST_TIMEOUT_S=5) and each image kind (640x480 JPEG renders,
-and the same upscaled to 12 megapixels), the script first measures the closed-loop capacity
+For each path (`boxes`: person boxes given, ``?refine=none``; `default`: no boxes, so BlazePose
+finds the person and its keypoints refine the fit, the shipped default; `mixed`: the two
+alternating) the script measures the closed-loop capacity on a server of its own
 (`--capacity-clients` clients, each sending its next request when the last is answered, for
-`--capacity-s` seconds) and then, on a fresh server each, fires bursts of 50, 200 and 500
-requests at once (1-8 views each, seeded; person boxes given). Reported per burst: answers by
-status, latency percentiles by outcome, time to the first 429, the 200s against what the
-closed-loop capacity serves in the burst's wall time, how late each 504 came after its deadline,
-work dropped or computed after its deadline (from /metrics), and the server's peak resident
-memory (VmHWM).
+`--capacity-s` seconds), then fires bursts of 50, 200 and 500 requests at once, each burst on a
+fresh server. Every request carries 4 views (640x480 renders of one person); the bodies are
+encoded once, so the client's own CPU goes to sending them. Settings: the issue's profile
+(UHMR_MAX_QUEUED_VIEWS=16, UHMR_MAX_BATCH_VIEWS=8, UHMR_REQUEST_TIMEOUT_S=5), BlazePose.
+
+Targets per burst (issue 28): 200s >= 0.8 x min(burst, capacity x deadline); 504s <= 2% of the
+burst, each within deadline + 1 s; 429s answered within 100 ms at p99; peak RSS stated.
 
     nice .venv/bin/python bench/overload.py --out bench/results/overload.md
 """
 
 import argparse
 import asyncio
-import io
 import re
 import sys
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
 import numpy as np
-from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -33,100 +33,113 @@ sys.path.insert(0, str(ROOT))
 from bench.memory import rss_mib  # noqa: E402
 from bench.serve_load import View, free_port, machine, render_pool, start_server  # noqa: E402
 
-PROFILES = {
-    "default": {},
-    "tight": {"UHMR_MAX_QUEUED_VIEWS": "16", "UHMR_MAX_BATCH_VIEWS": "8",
-              "UHMR_REQUEST_TIMEOUT_S": "5"},
-}
-DEFAULT_TIMEOUT_S = 60.0
+SETTINGS = {"UHMR_MAX_QUEUED_VIEWS": "16", "UHMR_MAX_BATCH_VIEWS": "8",
+            "UHMR_REQUEST_TIMEOUT_S": "5", "UHMR_DETECTOR": "blazepose"}
+VIEWS = 4
+PATHS = ("boxes", "default", "mixed")
+STAGES = ("decoding", "detection", "forward", "refinement", "respond")
 
 
-def upscale(pool: list[list[View]], size: tuple[int, int]) -> list[list[View]]:
-    """The same views as `size` JPEGs (quality 90), boxes scaled."""
+@dataclass(frozen=True)
+class Body:
+    """One request, encoded once: the multipart bytes, their content type and the query."""
+
+    content: bytes
+    content_type: str
+    params: dict[str, str]
+
+
+def encode(views: list[View], boxes: bool) -> Body:
+    boundary = uuid.uuid4().hex
+    parts = []
+    for i, v in enumerate(views):
+        parts.append(f'--{boundary}\r\nContent-Disposition: form-data; name="images"; '
+                     f'filename="v{i}.jpg"\r\nContent-Type: image/jpeg\r\n\r\n'.encode()
+                     + v.jpeg + b"\r\n")
+    if boxes:
+        parts.append(f'--{boundary}\r\nContent-Disposition: form-data; name="boxes"\r\n\r\n'
+                     f'{[v.box for v in views]}\r\n'.encode())
+    parts.append(f"--{boundary}--\r\n".encode())
+    params = {"mesh": "none"} | ({"refine": "none"} if boxes else {})
+    return Body(b"".join(parts), f"multipart/form-data; boundary={boundary}", params)
+
+
+def bodies(pool: list[list[View]], path: str) -> list[Body]:
+    """A request body per person (4 of its views); `mixed` alternates the two paths."""
     out = []
-    for person in pool:
-        views = []
-        for v in person:
-            image = Image.open(io.BytesIO(v.jpeg)).convert("RGB")
-            sx, sy = size[0] / image.width, size[1] / image.height
-            buf = io.BytesIO()
-            image.resize(size, Image.BICUBIC).save(buf, format="JPEG", quality=90)
-            x1, y1, x2, y2 = v.box
-            views.append(View(buf.getvalue(), [x1 * sx, y1 * sy, x2 * sx, y2 * sy]))
-        out.append(views)
+    for k, person in enumerate(pool):
+        boxes = path == "boxes" or (path == "mixed" and k % 2 == 0)
+        out.append(encode(person[:VIEWS], boxes))
     return out
 
 
-def make_requests(pool: list[list[View]], n: int, seed: int) -> list[dict[str, object]]:
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        person = pool[int(rng.integers(len(pool)))]
-        views = [person[int(j)] for j in rng.permutation(len(person))[: int(rng.integers(1, 9))]]
-        out.append({
-            "files": [("images", (f"v{i}.jpg", v.jpeg, "image/jpeg"))
-                      for i, v in enumerate(views)],
-            "data": {"boxes": str([v.box for v in views])},
-            "params": {"mesh": "none"},
-        })
-    return out
-
-
-def metric(text: str, pattern: str) -> float:
-    """Sum of the samples whose name and labels match `pattern` (a regex)."""
-    return sum(float(m.group(1)) for m in re.finditer(rf"^{pattern} (\S+)$", text, re.M))
+async def post(c: httpx.AsyncClient, body: Body) -> httpx.Response:
+    return await c.post("/reconstruct", content=body.content, params=body.params,
+                        headers={"content-type": body.content_type})
 
 
 @dataclass
 class Outcome:
+    index: int  # order sent
     status: int  # 0: a transport error
     latency_s: float
-    answered_at_s: float  # since the burst started
 
 
 @dataclass
-class BurstResult:
-    profile: str
-    kind: str
+class Row:
+    path: str
     size: int
     capacity_rps: float
-    wall_s: float
+    timeout_s: float
     outcomes: list[Outcome] = field(default_factory=list)
-    first_429_s: float | None = None
-    expired: float = 0.0
-    late: float = 0.0
+    wall_s: float = 0.0
     peak_mib: float = 0.0
-    timeout_s: float = DEFAULT_TIMEOUT_S
+    forecast_error: dict[str, float] = field(default_factory=dict)
 
     def count(self, status: int) -> int:
         return sum(o.status == status for o in self.outcomes)
 
-    def percentiles(self, status: int) -> str:
+    def p(self, status: int, q: float) -> float | None:
         lat = [o.latency_s for o in self.outcomes if o.status == status]
-        if not lat:
+        return float(np.percentile(lat, q)) if lat else None
+
+    def target(self) -> float:
+        return 0.8 * min(self.size, self.capacity_rps * self.timeout_s)
+
+    def order(self) -> str:
+        """How far the 200s keep arrival order: their mean send index over the mean of the
+        first n indices (1.0: exactly the first n were served)."""
+        served = [o.index for o in self.outcomes if o.status == 200]
+        if not served:
             return "-"
-        p = np.percentile(lat, [50, 90, 99]) * 1000
-        return f"{p[0]:.0f} / {p[1]:.0f} / {p[2]:.0f}"
+        return f"{np.mean(served) / ((len(served) - 1) / 2 or 1):.2f}"
 
-    def worst_504_late_s(self) -> str:
+    def cells(self) -> list[str]:
+        n504 = self.count(504)
         late = [o.latency_s - self.timeout_s for o in self.outcomes if o.status == 504]
-        return f"{max(late):+.2f}" if late else "-"
-
-    def row(self) -> str:
-        expected = self.capacity_rps * self.wall_s
-        ratio = self.count(200) / expected if expected > 0 else float("nan")
+        p99_429 = self.p(429, 99)
         errors = sum(o.status not in (200, 429, 504) for o in self.outcomes)
-        first = "-" if self.first_429_s is None else f"{self.first_429_s * 1000:.0f}"
-        return (f"| {self.profile} | {self.kind} | {self.size} | {self.count(200)} | "
-                f"{self.count(429)} | {self.count(504)} | {errors} | {self.wall_s:.1f} | "
-                f"{self.capacity_rps:.2f} | {ratio:.2f} | {first} | {self.percentiles(200)} | "
-                f"{self.percentiles(429)} | {self.percentiles(504)} | "
-                f"{self.worst_504_late_s()} | {self.expired:.0f} | {self.late:.0f} | "
-                f"{self.peak_mib:.0f} |")
+        ok = (self.count(200) >= self.target() and n504 <= 0.02 * self.size
+              and all(x <= 1.0 for x in late) and (p99_429 is None or p99_429 <= 0.1)
+              and errors == 0)
+        p50 = self.p(200, 50)
+        return [self.path, str(self.size), f"{self.capacity_rps:.2f}", f"{self.target():.0f}",
+                str(self.count(200)), str(self.count(429)), str(n504), str(errors),
+                f"{100 * n504 / self.size:.1f}", f"{max(late):+.2f}" if late else "-",
+                "-" if p99_429 is None else f"{p99_429 * 1000:.0f}",
+                "-" if p50 is None else f"{p50 * 1000:.0f}", self.order(),
+                f"{self.wall_s:.1f}", f"{self.peak_mib:.0f}",
+                " ".join(f"{s[:3]} {v:.2f}" for s, v in self.forecast_error.items()) or "-",
+                "yes" if ok else "**no**"]
 
 
-async def closed_loop(url: str, requests: list[dict[str, object]], clients: int,
-                      seconds: float) -> float:
+HEAD = ["path", "burst", "capacity req/s", "target 200s", "200", "429", "504", "errors",
+        "504 %", "worst 504 after deadline s", "429 p99 ms", "200 p50 ms",
+        "arrival order of 200s", "wall s", "peak RSS MiB",
+        "forecast error (measured / forecast CPU s)", "targets met"]
+
+
+async def closed_loop(url: str, requests: list[Body], clients: int, seconds: float) -> float:
     """Requests answered 200 per second by `clients` closed-loop clients."""
     done = 0
     stop = time.monotonic() + seconds
@@ -136,8 +149,7 @@ async def closed_loop(url: str, requests: list[dict[str, object]], clients: int,
         i = k
         async with httpx.AsyncClient(base_url=url, timeout=120) as c:
             while time.monotonic() < stop:
-                request = requests[i % len(requests)]
-                r = await c.post("/reconstruct", **request)  # type: ignore[arg-type]
+                r = await post(c, requests[i % len(requests)])
                 if r.status_code == 200:
                     done += 1
                 elif r.status_code == 429:
@@ -149,109 +161,99 @@ async def closed_loop(url: str, requests: list[dict[str, object]], clients: int,
     return done / (time.monotonic() - start)
 
 
-async def burst(url: str, requests: list[dict[str, object]]) -> tuple[list[Outcome], float]:
-    limits = httpx.Limits(max_connections=len(requests), max_keepalive_connections=0)
+async def burst(url: str, requests: list[Body], size: int) -> tuple[list[Outcome], float]:
+    limits = httpx.Limits(max_connections=size, max_keepalive_connections=0)
     async with httpx.AsyncClient(base_url=url, timeout=180, limits=limits) as c:
         start = time.monotonic()
 
-        async def one(request: dict[str, object]) -> Outcome:
+        async def one(i: int) -> Outcome:
             t = time.monotonic()
             try:
-                r = await c.post("/reconstruct", **request)  # type: ignore[arg-type]
-                status = r.status_code
+                status = (await post(c, requests[i % len(requests)])).status_code
             except httpx.HTTPError:
                 status = 0
-            now = time.monotonic()
-            return Outcome(status, now - t, now - start)
+            return Outcome(i, status, time.monotonic() - t)
 
-        outcomes = await asyncio.gather(*(one(r) for r in requests))
-    return list(outcomes), max(o.answered_at_s for o in outcomes)
+        outcomes = await asyncio.gather(*(one(i) for i in range(size)))
+    return list(outcomes), time.monotonic() - start
 
 
-def run_profile(profile: str, kind: str, pool: list[list[View]], sizes: list[int],
-                args: argparse.Namespace) -> list[BurstResult]:
-    env = {"UHMR_TORCH_THREADS": args.torch_threads, **PROFILES[profile]}
-    timeout = float(env.get("UHMR_REQUEST_TIMEOUT_S", DEFAULT_TIMEOUT_S))
+def metric(text: str, pattern: str) -> float:
+    """Sum of the samples whose name and labels match `pattern` (a regex)."""
+    return sum(float(m.group(1)) for m in re.finditer(rf"^{pattern} (\S+)$", text, re.M))
+
+
+def forecast_error(text: str) -> dict[str, float]:
+    out = {}
+    for stage in STAGES:
+        planned = metric(text, rf'uhmr_forecast_seconds_total\{{stage="{stage}"\}}')
+        if planned > 0:
+            out[stage] = metric(text, rf'uhmr_measured_seconds_total\{{stage="{stage}"\}}') \
+                / planned
+    return out
+
+
+def run_path(path: str, pool: list[list[View]], sizes: list[int], args: argparse.Namespace,
+             code: Path) -> list[Row]:
+    env = {"UHMR_TORCH_THREADS": args.torch_threads, **SETTINGS}
+    timeout = float(SETTINGS["UHMR_REQUEST_TIMEOUT_S"])
+    requests = bodies(pool, path)
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    proc = start_server("on", port, env)
+    proc = start_server("on", port, env, code)
     try:
-        capacity = asyncio.run(closed_loop(url, make_requests(pool, 64, args.seed),
-                                           args.capacity_clients, args.capacity_s))
+        capacity = asyncio.run(closed_loop(url, requests, args.capacity_clients,
+                                           args.capacity_s))
     finally:
         proc.terminate()
         proc.wait(timeout=60)
-    results = []
+    rows = []
     for size in sizes:
         port = free_port()
         url = f"http://127.0.0.1:{port}"
-        proc = start_server("on", port, env)
+        proc = start_server("on", port, env, code)
         try:
-            outcomes, wall = asyncio.run(burst(url, make_requests(pool, size, args.seed + size)))
+            outcomes, wall = asyncio.run(burst(url, requests, size))
             time.sleep(0.5)
             text = httpx.get(url + "/metrics", timeout=10).text
-            refused = [o.answered_at_s for o in outcomes if o.status == 429]
-            result = BurstResult(
-                profile, kind, size, capacity, wall, outcomes,
-                min(refused) if refused else None,
-                expired=metric(text, r"uhmr_expired_total\{[^}]*\}"),
-                late=metric(text, "uhmr_late_results_total"),
-                peak_mib=rss_mib(proc.pid, "VmHWM"), timeout_s=timeout)
-            print(result.row(), flush=True)
-            results.append(result)
+            row = Row(path, size, capacity, timeout, outcomes, wall,
+                      rss_mib(proc.pid, "VmHWM"), forecast_error(text))
+            print("| " + " | ".join(row.cells()) + " |", flush=True)
+            rows.append(row)
         finally:
             proc.terminate()
             proc.wait(timeout=60)
-    return results
+    return rows
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--profiles", default="default,tight")
-    parser.add_argument("--kinds", default="small,12mp")
+    parser.add_argument("--paths", default=",".join(PATHS))
     parser.add_argument("--bursts", default="50,200,500")
     parser.add_argument("--capacity-clients", type=int, default=8)
-    parser.add_argument("--capacity-s", type=float, default=20.0)
+    parser.add_argument("--capacity-s", type=float, default=15.0)
     parser.add_argument("--samples", type=int, default=4, help="synthetic people in the pool")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", default="2")
+    parser.add_argument("--code", type=Path, default=ROOT,
+                        help="the checkout the servers run (e.g. a worktree of main: before)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
-    small, source = render_pool(args.samples, args.seed, (640, 480))
-    pools = {"small": small}
-    if "12mp" in args.kinds:
-        pools["12mp"] = upscale(small, (4000, 3000))
+    pool, source = render_pool(args.samples, args.seed, (640, 480))
     sizes = [int(s) for s in args.bursts.split(",")]
-    head = ("| profile | images | burst | 200 | 429 | 504 | errors | wall s | capacity req/s "
-            "| 200s / (capacity x wall) | first 429 ms | p50/p90/p99 ms 200 | ... 429 | ... 504 "
-            "| worst 504 after deadline s | expired (dropped) | computed after deadline "
-            "| peak RSS MiB |")
-    print(head, flush=True)
-    results = []
-    for profile in args.profiles.split(","):
-        for kind in args.kinds.split(","):
-            results += run_profile(profile, kind, pools[kind], sizes, args)
-    mean_mb = np.mean([len(v.jpeg) for p in pools.get("12mp", small) for v in p]) / 1e6
+    print("| " + " | ".join(HEAD) + " |", flush=True)
+    rows = [row for path in args.paths.split(",")
+            for row in run_path(path, pool, sizes, args, args.code)]
     lines = [
-        "# Bursts (`bench/overload.py`)",
-        "",
-        f"Machine: {machine()}. Views: {source}; `12mp`: the same upscaled to 4000x3000 "
-        f"(JPEG q90, about {mean_mb:.1f} MB a view). "
-        "Demo checkpoint, boxes given, mesh=none, 1-8 views a request. Capacity: "
-        f"{args.capacity_clients} closed-loop clients for {args.capacity_s:g} s on its own "
-        "server; "
-        "each burst on a fresh server. Profiles: `default` (the shipped settings); `tight` "
-        "(UHMR_MAX_QUEUED_VIEWS=16, UHMR_MAX_BATCH_VIEWS=8, UHMR_REQUEST_TIMEOUT_S=5).",
-        "",
-        f"Command: `nice .venv/bin/python bench/overload.py --bursts {args.bursts} "
-        f"--capacity-s {args.capacity_s:g}`",
-        "",
-        head,
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|---:|---:|---:|",
-        *(r.row() for r in results),
+        "| " + " | ".join(HEAD) + " |",
+        "|---|" + "---:|" * (len(HEAD) - 3) + "---|---|",
+        *("| " + " | ".join(r.cells()) + " |" for r in rows),
     ]
-    text = "\n".join(lines) + "\n"
+    text = (f"Machine: {machine()}. Views: {source}, {VIEWS} a request. Settings: "
+            + ", ".join(f"{k}={v}" for k, v in SETTINGS.items())
+            + f", UHMR_TORCH_THREADS={args.torch_threads}. Capacity: {args.capacity_clients} "
+            f"closed-loop clients for {args.capacity_s:g} s.\n\n" + "\n".join(lines) + "\n")
     if args.out is not None:
         args.out.write_text(text)
     print(text)

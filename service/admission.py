@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from service.errors import ServiceError
-from service.forecast import Costs, CostStage, Forecast, Path, Work, add, total
+from service.forecast import Costs, CostStage, Forecast, Path, Throughput, Work, add, total
 from service.metrics import Metrics
 from service.stages import Stage
 
@@ -125,6 +125,8 @@ class Admission:
         self.views = 0
         self.bytes = 0
         self.costs = Costs()
+        self.throughput = Throughput()
+        self._done_cpu_s = 0.0  # stage CPU seconds done since start
         self._tickets: list[Ticket] = []  # admitted, in deadline order
         self._typical: Work | None = None  # moving average of the planned requests' work
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
@@ -147,11 +149,22 @@ class Admission:
         if ticket.left is not None:
             ticket.left.pop(stage, None)
         self.costs.observe(stage, cpu_s, units)
+        self._done_cpu_s += cpu_s
+        self.throughput.sample(self.forecast, self._done_cpu_s, self._backlog())
         self._show_costs()
+
+    def _backlog(self) -> float:
+        """Forecast seconds of the planned work admitted and not yet done."""
+        seconds = self.forecast.seconds(total(t.left for t in self._tickets
+                                              if t.left is not None))
+        self.metrics.backlog.set(seconds)
+        return seconds
 
     def _show_costs(self) -> None:
         for stage, value in self.costs.per_unit.items():
             self.metrics.stage_cost.labels(stage=stage).set(value)
+        if self.forecast.rate is not None:
+            self.metrics.throughput.set(self.forecast.rate)
 
     def _ahead(self, before: float) -> tuple[Work, bool]:
         """The work not yet done of the admitted requests with deadlines before `before`, and
@@ -312,8 +325,7 @@ class Admission:
         old = self._typical
         self._typical = dict(own) if old is None else add(
             {s: 0.9 * v for s, v in old.items()}, own, 0.1)
-        self.metrics.backlog.set(self.forecast.seconds(total(
-            t.left for t in self._tickets if t.left is not None)))
+        self._backlog()
         self._update()
 
     def _update(self) -> None:

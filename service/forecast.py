@@ -14,7 +14,9 @@ Seconds are CPU seconds, read from the thread's own clock (`time.thread_time`): 
 does not inflate them, so costs measured in a quiet warm-up and under a burst agree, and the
 forecast divides them by the parallelism that runs them (`Forecast.seconds`):
 
-- all the work ahead over the cores the process may use (the CPU bound),
+- all the work ahead over the CPU seconds the service gets done per second (the CPU bound:
+  the cores the process may use, or fewer where `Throughput` measured fewer under load: the
+  machine shared with other processes, the event loop's own work),
 - the prepare pool's stages over its threads (each one core),
 - the inference thread's stages over the cores each uses (one worker, run serially).
 
@@ -102,6 +104,7 @@ class Forecast:
     cores: int
     prepare_threads: int
     forward_cores: int = 1
+    rate: float | None = None  # CPU seconds of stage work done per second, measured under load
 
     def seconds(self, work: Mapping[CostStage, float]) -> float:
         """When `work` (CPU seconds by stage, the caller's own included) is done, run in
@@ -110,13 +113,43 @@ class Forecast:
         prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
         inference = sum(v / (self.forward_cores if s == "forward" else 1)
                         for s, v in work.items() if s not in PREPARE_STAGES)
-        return max(total / self.cores, prepare / min(self.prepare_threads, self.cores),
+        rate = self.cores if self.rate is None else min(self.rate, self.cores)
+        return max(total / rate, prepare / min(self.prepare_threads, self.cores),
                    inference)
 
     def serial(self, work: Mapping[CostStage, float]) -> float:
         """How long one request's own `work` takes at the least: its stages run one after
         another (its views are decoded and detected in one thread)."""
         return sum(v / (self.forward_cores if s == "forward" else 1) for s, v in work.items())
+
+
+@dataclass
+class Throughput:
+    """Measures `Forecast.rate`: the stage CPU seconds done per wall second, over windows of at
+    least `window_s` in which the service stayed busy (its planned backlog at least a window
+    long at the start and the end; an idle window says nothing about capacity).
+
+    Call `sample` whenever work is done, with the CPU seconds done in all and the backlog.
+    """
+
+    window_s: float = 0.5
+    _start: tuple[float, float] | None = None  # (time, CPU seconds done) at the window's start
+
+    def sample(self, forecast: Forecast, done_cpu_s: float, backlog_s: float) -> None:
+        now = time.monotonic()
+        if backlog_s < self.window_s:
+            self._start = None
+            return
+        if self._start is None:
+            self._start = (now, done_cpu_s)
+            return
+        t0, cpu0 = self._start
+        if now - t0 < self.window_s:
+            return
+        rate = (done_cpu_s - cpu0) / (now - t0)
+        old = forecast.rate
+        forecast.rate = rate if old is None else (1 - SMOOTHING) * old + SMOOTHING * rate
+        self._start = (now, done_cpu_s)
 
 
 def add(into: Work, more: Mapping[CostStage, float], times: float = 1.0) -> Work:

@@ -78,6 +78,9 @@ class Metrics:
         self.forecast_error = Histogram("uhmr_forecast_error_ratio", "a request's measured "
                                         "over forecast CPU seconds, by stage", ["stage"],
                                         buckets=_RATIO_BUCKETS, registry=r)
+        self.throughput = Gauge("uhmr_forecast_rate_cpu_seconds", "stage CPU seconds done per "
+                                "second while busy (the forecast's CPU bound; at most the "
+                                "cores)", registry=r)
         self.backlog = Gauge("uhmr_forecast_backlog_seconds", "the forecast seconds of the "
                              "planned work admitted and not yet done", registry=r)
         self.admissions = Counter("uhmr_admissions", "requests admitted or refused by the "
