@@ -4,10 +4,12 @@ For each path (`boxes`: person boxes given, ``?refine=none``; `default`: no boxe
 finds the person and its keypoints refine the fit, the shipped default; `mixed`: the two
 alternating) the script measures the closed-loop capacity on a server of its own
 (`--capacity-clients` clients, each sending its next request when the last is answered, for
-`--capacity-s` seconds), then fires bursts of 50, 200 and 500 requests at once, each burst on a
-fresh server. Every request carries 4 views (640x480 renders of one person); the bodies are
-encoded once, so the client's own CPU goes to sending them. Settings: the issue's profile
-(UHMR_MAX_QUEUED_VIEWS=16, UHMR_MAX_BATCH_VIEWS=8, UHMR_REQUEST_TIMEOUT_S=5), BlazePose.
+`--capacity-s` seconds), then fires bursts of 50, 200 and 500 requests at once at the same
+server (its forecast has learned the path under load), and a `cold` burst of 200 at a fresh
+server, whose forecast knows only its warm-up. Every request carries 4 views (640x480 renders
+of one person); the bodies are encoded once, so the client's own CPU goes to sending them.
+Settings: the issue's profile (UHMR_MAX_QUEUED_VIEWS=16, UHMR_MAX_BATCH_VIEWS=8,
+UHMR_REQUEST_TIMEOUT_S=5), BlazePose.
 
 Targets per burst (issue 28): 200s >= 0.8 x min(burst, capacity x deadline); 504s <= 2% of the
 burst, each within deadline + 1 s; 429s answered within 100 ms at p99; peak RSS stated.
@@ -95,6 +97,7 @@ class Row:
     wall_s: float = 0.0
     peak_mib: float = 0.0
     forecast_error: dict[str, float] = field(default_factory=dict)
+    door: str = "-"  # 429s refused at the door (body unread) and the server's p99 for them
 
     def count(self, status: int) -> int:
         return sum(o.status == status for o in self.outcomes)
@@ -126,7 +129,7 @@ class Row:
         return [self.path, str(self.size), f"{self.capacity_rps:.2f}", f"{self.target():.0f}",
                 str(self.count(200)), str(self.count(429)), str(n504), str(errors),
                 f"{100 * n504 / self.size:.1f}", f"{max(late):+.2f}" if late else "-",
-                "-" if p99_429 is None else f"{p99_429 * 1000:.0f}",
+                "-" if p99_429 is None else f"{p99_429 * 1000:.0f}", self.door,
                 "-" if p50 is None else f"{p50 * 1000:.0f}", self.order(),
                 f"{self.wall_s:.1f}", f"{self.peak_mib:.0f}",
                 " ".join(f"{s[:3]} {v:.2f}" for s, v in self.forecast_error.items()) or "-",
@@ -134,7 +137,8 @@ class Row:
 
 
 HEAD = ["path", "burst", "capacity req/s", "target 200s", "200", "429", "504", "errors",
-        "504 %", "worst 504 after deadline s", "429 p99 ms", "200 p50 ms",
+        "504 %", "worst 504 after deadline s", "429 p99 ms",
+        "429s at the door: count, server p99 ms", "200 p50 ms",
         "arrival order of 200s", "wall s", "peak RSS MiB",
         "forecast error (measured / forecast CPU s)", "targets met"]
 
@@ -183,43 +187,74 @@ def metric(text: str, pattern: str) -> float:
     return sum(float(m.group(1)) for m in re.finditer(rf"^{pattern} (\S+)$", text, re.M))
 
 
-def forecast_error(text: str) -> dict[str, float]:
+def forecast_error(after: str, before: str) -> dict[str, float]:
+    """Per stage, the CPU seconds measured over those forecast, in the burst (between two
+    scrapes of /metrics)."""
     out = {}
     for stage in STAGES:
-        planned = metric(text, rf'uhmr_forecast_seconds_total\{{stage="{stage}"\}}')
+        def delta(name: str, stage: str = stage) -> float:
+            pattern = rf'{name}\{{stage="{stage}"\}}'
+            return metric(after, pattern) - metric(before, pattern)
+
+        planned = delta("uhmr_forecast_seconds_total")
         if planned > 0:
-            out[stage] = metric(text, rf'uhmr_measured_seconds_total\{{stage="{stage}"\}}') \
-                / planned
+            out[stage] = delta("uhmr_measured_seconds_total") / planned
     return out
+
+
+def door_refusals(after: str, before: str) -> str:
+    """How many refusals the door sent in the burst (bodies unread) and the bucket bound of
+    its server-side p99."""
+    count = (metric(after, "uhmr_door_refusal_seconds_count")
+             - metric(before, "uhmr_door_refusal_seconds_count"))
+    if count == 0:
+        return "0"
+    pattern = r'^uhmr_door_refusal_seconds_bucket\{le="([^"]+)"\} (\S+)$'
+    old = {m.group(1): float(m.group(2)) for m in re.finditer(pattern, before, re.M)}
+    for m in re.finditer(pattern, after, re.M):
+        if float(m.group(2)) - old.get(m.group(1), 0.0) >= 0.99 * count:
+            return f"{count:.0f}, <= {float(m.group(1)) * 1000:.0f}"
+    return f"{count:.0f}"
 
 
 def run_path(path: str, pool: list[list[View]], sizes: list[int], args: argparse.Namespace,
              code: Path) -> list[Row]:
+    """A server of its own: the closed-loop capacity, then each burst (the server idle for
+    `--gap-s` before each); and a burst of the middle size on a fresh server (`cold`: the
+    forecast knows only its warm-up)."""
     env = {"UHMR_TORCH_THREADS": args.torch_threads, **SETTINGS}
     timeout = float(SETTINGS["UHMR_REQUEST_TIMEOUT_S"])
     requests = bodies(pool, path)
+    rows: list[Row] = []
+
+    def fire(url: str, size: int, label: str, capacity: float, pid: int) -> None:
+        before = httpx.get(url + "/metrics", timeout=10).text
+        outcomes, wall = asyncio.run(burst(url, requests, size))
+        time.sleep(0.5)
+        after = httpx.get(url + "/metrics", timeout=10).text
+        row = Row(label, size, capacity, timeout, outcomes, wall, rss_mib(pid, "VmHWM"),
+                  forecast_error(after, before), door_refusals(after, before))
+        print("| " + " | ".join(row.cells()) + " |", flush=True)
+        rows.append(row)
+
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = start_server("on", port, env, code)
     try:
         capacity = asyncio.run(closed_loop(url, requests, args.capacity_clients,
                                            args.capacity_s))
+        for size in sizes:
+            time.sleep(args.gap_s)
+            fire(url, size, path, capacity, proc.pid)
     finally:
         proc.terminate()
         proc.wait(timeout=60)
-    rows = []
-    for size in sizes:
+    if args.cold:
         port = free_port()
         url = f"http://127.0.0.1:{port}"
         proc = start_server("on", port, env, code)
         try:
-            outcomes, wall = asyncio.run(burst(url, requests, size))
-            time.sleep(0.5)
-            text = httpx.get(url + "/metrics", timeout=10).text
-            row = Row(path, size, capacity, timeout, outcomes, wall,
-                      rss_mib(proc.pid, "VmHWM"), forecast_error(text))
-            print("| " + " | ".join(row.cells()) + " |", flush=True)
-            rows.append(row)
+            fire(url, sizes[len(sizes) // 2], f"{path}, cold", capacity, proc.pid)
         finally:
             proc.terminate()
             proc.wait(timeout=60)
@@ -232,6 +267,9 @@ def main() -> int:
     parser.add_argument("--bursts", default="50,200,500")
     parser.add_argument("--capacity-clients", type=int, default=8)
     parser.add_argument("--capacity-s", type=float, default=15.0)
+    parser.add_argument("--gap-s", type=float, default=3.0, help="idle before each burst")
+    parser.add_argument("--no-cold", dest="cold", action="store_false",
+                        help="leave out the burst on a fresh server")
     parser.add_argument("--samples", type=int, default=4, help="synthetic people in the pool")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--torch-threads", default="2")

@@ -41,7 +41,7 @@ from service.stages import Stage
 DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at the latest
 # Plan to finish within this fraction of the remaining time: the forecast leaves out what
 # runs on the event loop (receiving and parsing bodies, answering) and the batcher's wait.
-HEADROOM = 0.8
+HEADROOM = 0.9
 MAX_RETRY_AFTER_S = 60
 
 
@@ -73,6 +73,7 @@ class Ticket:
     views: int = 0
     stage: Stage = Stage.RECEIVING
     cancelled: bool = False  # the client disconnected
+    declared_bytes: int = 0  # its Content-Length (0: not declared)
     left: Work | None = None  # planned CPU seconds of the stages not yet done; None: unplanned
     planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
 
@@ -129,6 +130,7 @@ class Admission:
         self._done_cpu_s = 0.0  # stage CPU seconds done since start
         self._tickets: list[Ticket] = []  # admitted, in deadline order
         self._typical: Work | None = None  # moving average of the planned requests' work
+        self._per_byte: Work | None = None  # ... of their work per declared byte
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
         self._view_room = asyncio.Event()  # set whenever views in flight are released
 
@@ -175,7 +177,7 @@ class Admission:
             if t.deadline >= before:
                 break
             any_ahead = True
-            add(ahead, t.left if t.left is not None else (self._typical or {}))
+            add(ahead, t.left if t.left is not None else (self._guess(t.declared_bytes) or {}))
         return ahead, any_ahead
 
     def _refusal(self, seconds: float, remaining: float, path: str) -> ServiceError:
@@ -195,14 +197,24 @@ class Admission:
                             "retry after Retry-After seconds", None,
                             headers={"Retry-After": str(retry)})
 
-    def _door_forecast(self, position: int) -> float | None:
-        """Seconds until a request `position` places behind the door would be done, with a
-        typical request's plan for it and the waiters before it; None before any plan."""
-        if self._typical is None:
-            return None
-        ahead, _ = self._ahead(math.inf)
-        add(ahead, self._typical, position + 1)
-        return self.forecast.seconds(ahead)
+    def _guess(self, declared_bytes: int) -> Work | None:
+        """A request's work before it is planned: its declared bytes at the work per byte of
+        the requests planned so far (views cost by their bytes, roughly), else a typical
+        request's; None before any (`learn` seeds both at the warm-up)."""
+        if declared_bytes > 0 and self._per_byte is not None:
+            return {s: v * declared_bytes for s, v in self._per_byte.items()}
+        return self._typical
+
+    def learn(self, work: Work, declared_bytes: int) -> None:
+        """A planned request's `work` and size: the door's guess for the next ones."""
+        def mix(old: Work | None, new: Work) -> Work:
+            return dict(new) if old is None else add({s: 0.9 * v for s, v in old.items()},
+                                                     new, 0.1)
+
+        self._typical = mix(self._typical, work)
+        if declared_bytes > 0:
+            self._per_byte = mix(self._per_byte,
+                                 {s: v / declared_bytes for s, v in work.items()})
 
     # ---- the door ---------------------------------------------------------------------------
 
@@ -214,13 +226,26 @@ class Admission:
             return "inflight_bytes"
         return None
 
-    def _late_at_door(self, position: int, arrived: float, now: float) -> ServiceError | None:
-        """429 for a request at `position` at the door whose forecast misses its deadline."""
-        forecast = self._door_forecast(position)
+    def _late_at_door(self, before: Work, declared_bytes: int, arrived: float, now: float
+                      ) -> ServiceError | None:
+        """429 for a request at the door (its size `declared_bytes`) whose forecast, behind
+        `before` (the admitted work and the waiters ahead of it), misses its deadline."""
+        guess = self._guess(declared_bytes)
+        if guess is None:
+            return None
+        forecast = self.forecast.seconds(add(dict(before), guess))
         remaining = self.timeout_s - (now - arrived)
-        if forecast is not None and forecast > HEADROOM * remaining:
+        if forecast > HEADROOM * remaining:
             return self._refusal(forecast, remaining, "unread")
         return None
+
+    def _waiting_work(self) -> Work:
+        """The admitted work not yet done and the guessed work of the waiters at the door."""
+        before = self._ahead(math.inf)[0]
+        for waiter in self._waiting:
+            if not waiter.wake.done():
+                add(before, self._guess(waiter.declared_bytes) or {})
+        return before
 
     async def wait_for_room(self, declared_bytes: int, arrived: float) -> None:
         """Return once a request that arrived at `arrived` may be admitted.
@@ -232,7 +257,8 @@ class Admission:
         leaves).
         """
         full = self._full(declared_bytes)
-        refusal = self._late_at_door(len(self._waiting), arrived, time.monotonic())
+        refusal = self._late_at_door(self._waiting_work(), declared_bytes, arrived,
+                                     time.monotonic())
         if refusal is not None:
             raise refusal
         if full is None and not self._waiting:
@@ -260,19 +286,25 @@ class Admission:
     def _wake(self) -> None:
         """Let the head of the waiting room in if it fits; refuse those that cannot make it."""
         now = time.monotonic()
-        for position, waiter in enumerate(self._waiting):
+        before = self._ahead(math.inf)[0]  # grows by each waiter kept in the line
+        first = True
+        for waiter in self._waiting:
             if waiter.wake.done():
                 continue
-            refusal = self._late_at_door(position, waiter.arrived, now)
+            refusal = self._late_at_door(before, waiter.declared_bytes, waiter.arrived, now)
             if refusal is not None:
                 waiter.wake.set_exception(refusal)
-            elif position == 0 and self._full(waiter.declared_bytes) is None:
+                continue
+            if first and self._full(waiter.declared_bytes) is None:
                 waiter.wake.set_result(None)
+            first = False
+            add(before, self._guess(waiter.declared_bytes) or {})
 
     @contextmanager
     def admit(self, declared_bytes: int, arrived: float) -> Iterator[Ticket]:
         """Hold a ticket (deadline from `arrived`) until the request has been answered."""
-        ticket = Ticket(self, arrived + self.timeout_s, self.timeout_s)
+        ticket = Ticket(self, arrived + self.timeout_s, self.timeout_s,
+                        declared_bytes=declared_bytes)
         self.requests += 1
         self._enter(ticket)
         self.metrics.inflight.labels(stage=ticket.stage).inc()
@@ -322,11 +354,10 @@ class Admission:
         self.views += views
         ticket.views += views
         ticket.left, ticket.planned = dict(own), dict(own)
-        old = self._typical
-        self._typical = dict(own) if old is None else add(
-            {s: 0.9 * v for s, v in old.items()}, own, 0.1)
+        self.learn(own, ticket.declared_bytes)
         self._backlog()
         self._update()
+        self._wake()  # the work ahead of the waiters is known better now
 
     def _update(self) -> None:
         self.metrics.inflight_requests.set(self.requests)

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, Literal, TypeVar
 
 from service.metrics import Metrics
+from service.scheduling import lower_priority
 from service.stages import Stage
 
 logger = logging.getLogger(__name__)
@@ -114,7 +115,8 @@ class Batcher(Generic[P, R]):
         self._room = asyncio.Event()  # set whenever the queue changes; waiters re-check
         self._room_line: deque[object] = deque()  # requests waiting for room, in order
         self._worker: asyncio.Task[None] | None = None
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uhmr-infer")
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="uhmr-infer",
+                                            initializer=lower_priority)
 
     @property
     def queued_views(self) -> int:

@@ -183,6 +183,7 @@ class Door:
             await admit(self.admission, declared, arrived)
         except ServiceError as refusal:  # the body is never read
             await reply.error(refusal)
+            self.metrics.refused_at_door.observe(time.monotonic() - arrived)
             return
         with in_flight(self.admission, self.batcher, reply.request_id, declared,
                        arrived) as context:

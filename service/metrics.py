@@ -78,6 +78,10 @@ class Metrics:
         self.forecast_error = Histogram("uhmr_forecast_error_ratio", "a request's measured "
                                         "over forecast CPU seconds, by stage", ["stage"],
                                         buckets=_RATIO_BUCKETS, registry=r)
+        self.refused_at_door = Histogram("uhmr_door_refusal_seconds", "from a request's "
+                                         "first byte to its refusal (429, 504) sent at the "
+                                         "door, its body unread", buckets=_LATENCY_BUCKETS,
+                                         registry=r)
         self.throughput = Gauge("uhmr_forecast_rate_cpu_seconds", "stage CPU seconds done per "
                                 "second while busy (the forecast's CPU bound; at most the "
                                 "cores)", registry=r)

@@ -12,6 +12,7 @@ import asyncio
 import heapq
 import itertools
 import math
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -19,7 +20,21 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+# The workers' niceness above the event loop's: under a burst the cores go to decoding,
+# detection and the forward pass, and the event loop, which answers refusals (429) and health
+# checks, would wait its turn behind them (bench/results/overload.md).
+WORKER_NICE = 10
+
 _Task = tuple[float, int, Callable[..., Any], tuple[Any, ...], "Future[Any]"]
+
+
+def lower_priority() -> None:
+    """Give the calling thread (and the threads it starts, such as torch's) `WORKER_NICE`
+    (Linux: niceness is a thread's own; elsewhere nothing happens)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WORKER_NICE)
+    except (AttributeError, OSError):  # no per-thread priorities here, or not allowed
+        pass
 
 
 class DeadlinePool:
@@ -67,6 +82,7 @@ class DeadlinePool:
             return len(self._heap)
 
     def _work(self) -> None:
+        lower_priority()
         while True:
             with self._ready:
                 while not self._heap and not self._closed:

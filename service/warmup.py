@@ -2,19 +2,22 @@
 
 `seed_forecast` runs the service's own steps (`service.pipeline.prepare`, `forward`,
 `encode_measured`) on two views of a person shipped with the service (`VIEW_FILES`: renders of
-the default body, see service/assets/README.md) on each path: boxes given, parameters only;
-detection (with refinement where the predictor has a keypoint model: the default path) and a
-mesh answer. Each path runs twice and the second run's CPU seconds seed the stages
-(`Admission.seed`), so the first burst is admitted by what its path costs.
+the default body, see service/assets/README.md) on each path (boxes given, parameters only;
+detection, with refinement where the predictor has a keypoint model, and a mesh answer), under
+load: every prepare thread preparing while the inference thread runs full batches. The mean CPU
+seconds seed the stages (`Admission.seed`), so the first burst is admitted by what its path
+costs on a busy machine; the default path's plan for these views, by their bytes, is the
+door's first guess of a request (`Admission.learn`).
 """
 
 import logging
 import time
-from pathlib import Path
+from concurrent.futures import as_completed
+from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
 
 from service.batching import BatchInfo
-from service.forecast import PER_REQUEST, Work
+from service.forecast import PER_REQUEST, Path, Work, add
 from service.pipeline import Mesh, Options, Received, encode_measured, forward, prepare
 from service.state import ServiceState
 
@@ -23,9 +26,10 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger("service")
 
-VIEW_FILES = tuple(Path(__file__).parent / "assets" / f"warmup_view{i}.jpg" for i in (0, 1))
+VIEW_FILES = tuple(FilePath(__file__).parent / "assets" / f"warmup_view{i}.jpg" for i in (0, 1))
 _BOX = [0.0, 0.0, 640.0, 480.0]  # the views' size: a given box that is the whole image
-_RUNS = 2  # the first run of a path may pay for lazy set-up; the last one seeds
+_RUNS = 2  # preparations of the request per prepare thread while the seed measures
+_MAX_SEED_VIEWS = 16  # the seed's batch: UHMR_MAX_BATCH_VIEWS views, at most this many
 
 
 def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
@@ -42,20 +46,40 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
             units = 1 if stage in PER_REQUEST else len(files)
             state.admission.seed(stage, cpu_s, units)
             seeded[stage] = cpu_s / units
+    # the door's guess before the first request is planned: the default path, by bytes
+    default = Path(detection=refine, refinement=refine, mesh=False)
+    state.admission.learn(state.admission.costs.plan(default, len(files)),
+                          sum(len(f) for f in files))
     logger.info("forecast seeded, CPU ms a view (a request for mesh, respond): %s",
                 ", ".join(f"{stage} {s * 1000:.1f}" for stage, s in seeded.items()))
 
 
 def _measure(state: ServiceState, predictor: "Predictor", received: Received, refine: bool,
              mesh: Mesh) -> Work:
-    """The CPU seconds by stage of the last of `_RUNS` runs of one request."""
+    """The mean CPU seconds by stage of one request, measured under load: the prepare pool's
+    threads each prepare it `_RUNS` times while the inference thread runs a full batch of it
+    as each is done (as a burst keeps them busy: on shared or hyper-threaded cores a stage
+    costs more CPU then than alone)."""
     options = Options(boxes=None, mesh=mesh, refine=None, keypoints=False, accept=None)
-    spent: Work = {}
-    for _ in range(_RUNS):
-        prepared, spent = prepare(predictor, state.settings, None, received, False, refine)
-        [(reconstruction, share)] = forward(state, [prepared])
-        _, _, encode_s = encode_measured(reconstruction, options, BatchInfo(0.0, 0.0, 1, 1),
-                                         {}, time.monotonic(), predictor.body)
-        spent |= share
-        spent["mesh" if options.with_mesh else "respond"] = encode_s
+    settings = state.settings
+    prepared, _ = prepare(predictor, settings, None, received, False, refine)
+    # a full batch, as under the load where the forecast decides (batched views cost less)
+    copies = max(1, min(settings.max_batch_views, _MAX_SEED_VIEWS) // len(received.files))
+    load = [state.prepare_pool.submit(prepare, predictor, settings, None, received, False,
+                                      refine) for _ in range(_RUNS * state.prepare_pool.threads)]
+    shares: list[Work] = []
+    for _ in as_completed(load):  # a batch for each request prepared: a pipeline's duty
+        (reconstruction, share), *_ = forward(state, [prepared] * copies)
+        shares.append(share)
+    spent = _mean([f.result()[1] for f in load]) | _mean(shares)
+    _, _, encode_s = encode_measured(reconstruction, options, BatchInfo(0.0, 0.0, 1, 1), {},
+                                     time.monotonic(), predictor.body)
+    spent["mesh" if options.with_mesh else "respond"] = encode_s
     return spent
+
+
+def _mean(works: list[Work]) -> Work:
+    out: Work = {}
+    for work in works:
+        add(out, work, 1.0 / len(works))
+    return out
