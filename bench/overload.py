@@ -7,7 +7,8 @@ alternating) the script measures the closed-loop capacity on a server of its own
 `--capacity-s` seconds), then fires bursts of 50, 200 and 500 requests at once at the same
 server (its forecast has learned the path under load), and a `cold` burst of 200 at a fresh
 server, whose forecast knows only its warm-up. Every request carries 4 views (640x480 renders
-of one person); the bodies are encoded once, so the client's own CPU goes to sending them.
+of one person); the bodies are encoded once and sent by a plain asyncio client that reads the
+answer while it sends (`post`), so the client's own CPU goes to sending them.
 Settings: the issue's profile (UHMR_MAX_QUEUED_VIEWS=16, UHMR_MAX_BATCH_VIEWS=8,
 UHMR_REQUEST_TIMEOUT_S=5), BlazePose.
 
@@ -25,6 +26,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import urlencode
 
 import httpx
 import numpy as np
@@ -75,9 +77,35 @@ def bodies(pool: list[list[View]], path: str) -> list[Body]:
     return out
 
 
-async def post(c: httpx.AsyncClient, body: Body) -> httpx.Response:
-    return await c.post("/reconstruct", content=body.content, params=body.params,
-                        headers={"content-type": body.content_type})
+async def post(port: int, body: Body) -> tuple[int, dict[str, str]]:
+    """POST one request on a connection of its own; (status, headers), 0 on a transport error.
+
+    A plain asyncio client: it writes the request and reads the answer at the same time, so a
+    refusal sent before the body was read (the door's 429) arrives at once, as it does for a
+    client that reads while it sends (as curl does); httpx reads only after sending all.
+    """
+    try:
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    except OSError:
+        return 0, {}
+    head = (f"POST /reconstruct?{urlencode(body.params)} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            f"Content-Type: {body.content_type}\r\nContent-Length: {len(body.content)}\r\n"
+            "Connection: close\r\n\r\n").encode()
+    writer.write(head + body.content)
+    sending = asyncio.create_task(writer.drain())
+    try:
+        status = int((await reader.readline()).split()[1])
+        headers = {}
+        while (line := await reader.readline()) not in (b"\r\n", b""):
+            name, _, value = line.decode("latin-1").partition(":")
+            headers[name.strip().lower()] = value.strip()
+        await reader.readexactly(int(headers.get("content-length", "0")))
+    except (OSError, IndexError, ValueError, asyncio.IncompleteReadError):
+        return 0, {}
+    finally:
+        sending.cancel()
+        writer.close()
+    return status, headers
 
 
 @dataclass
@@ -143,7 +171,7 @@ HEAD = ["path", "burst", "capacity req/s", "target 200s", "200", "429", "504", "
         "forecast error (measured / forecast CPU s)", "targets met"]
 
 
-async def closed_loop(url: str, requests: list[Body], clients: int, seconds: float) -> float:
+async def closed_loop(port: int, requests: list[Body], clients: int, seconds: float) -> float:
     """Requests answered 200 per second by `clients` closed-loop clients."""
     done = 0
     stop = time.monotonic() + seconds
@@ -151,34 +179,28 @@ async def closed_loop(url: str, requests: list[Body], clients: int, seconds: flo
     async def client(k: int) -> None:
         nonlocal done
         i = k
-        async with httpx.AsyncClient(base_url=url, timeout=120) as c:
-            while time.monotonic() < stop:
-                r = await post(c, requests[i % len(requests)])
-                if r.status_code == 200:
-                    done += 1
-                elif r.status_code == 429:
-                    await asyncio.sleep(float(r.headers.get("retry-after", "1")))
-                i += clients
+        while time.monotonic() < stop:
+            status, headers = await post(port, requests[i % len(requests)])
+            if status == 200:
+                done += 1
+            elif status == 429:
+                await asyncio.sleep(float(headers.get("retry-after", "1")))
+            i += clients
 
     start = time.monotonic()
     await asyncio.gather(*(client(k) for k in range(clients)))
     return done / (time.monotonic() - start)
 
 
-async def burst(url: str, requests: list[Body], size: int) -> tuple[list[Outcome], float]:
-    limits = httpx.Limits(max_connections=size, max_keepalive_connections=0)
-    async with httpx.AsyncClient(base_url=url, timeout=180, limits=limits) as c:
-        start = time.monotonic()
+async def burst(port: int, requests: list[Body], size: int) -> tuple[list[Outcome], float]:
+    start = time.monotonic()
 
-        async def one(i: int) -> Outcome:
-            t = time.monotonic()
-            try:
-                status = (await post(c, requests[i % len(requests)])).status_code
-            except httpx.HTTPError:
-                status = 0
-            return Outcome(i, status, time.monotonic() - t)
+    async def one(i: int) -> Outcome:
+        t = time.monotonic()
+        status, _ = await post(port, requests[i % len(requests)])
+        return Outcome(i, status, time.monotonic() - t)
 
-        outcomes = await asyncio.gather(*(one(i) for i in range(size)))
+    outcomes = await asyncio.gather(*(one(i) for i in range(size)))
     return list(outcomes), time.monotonic() - start
 
 
@@ -227,9 +249,10 @@ def run_path(path: str, pool: list[list[View]], sizes: list[int], args: argparse
     requests = bodies(pool, path)
     rows: list[Row] = []
 
-    def fire(url: str, size: int, label: str, capacity: float, pid: int) -> None:
+    def fire(port: int, size: int, label: str, capacity: float, pid: int) -> None:
+        url = f"http://127.0.0.1:{port}"
         before = httpx.get(url + "/metrics", timeout=10).text
-        outcomes, wall = asyncio.run(burst(url, requests, size))
+        outcomes, wall = asyncio.run(burst(port, requests, size))
         time.sleep(0.5)
         after = httpx.get(url + "/metrics", timeout=10).text
         row = Row(label, size, capacity, timeout, outcomes, wall, rss_mib(pid, "VmHWM"),
@@ -238,23 +261,21 @@ def run_path(path: str, pool: list[list[View]], sizes: list[int], args: argparse
         rows.append(row)
 
     port = free_port()
-    url = f"http://127.0.0.1:{port}"
     proc = start_server("on", port, env, code)
     try:
-        capacity = asyncio.run(closed_loop(url, requests, args.capacity_clients,
+        capacity = asyncio.run(closed_loop(port, requests, args.capacity_clients,
                                            args.capacity_s))
         for size in sizes:
             time.sleep(args.gap_s)
-            fire(url, size, path, capacity, proc.pid)
+            fire(port, size, path, capacity, proc.pid)
     finally:
         proc.terminate()
         proc.wait(timeout=60)
     if args.cold:
         port = free_port()
-        url = f"http://127.0.0.1:{port}"
         proc = start_server("on", port, env, code)
         try:
-            fire(url, sizes[len(sizes) // 2], f"{path}, cold", capacity, proc.pid)
+            fire(port, sizes[len(sizes) // 2], f"{path}, cold", capacity, proc.pid)
         finally:
             proc.terminate()
             proc.wait(timeout=60)

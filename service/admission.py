@@ -60,6 +60,7 @@ class _Waiter:
     wake: "asyncio.Future[None]"
     declared_bytes: int
     arrived: float
+    refined: bool = False
 
 
 @dataclass(eq=False)
@@ -74,6 +75,7 @@ class Ticket:
     stage: Stage = Stage.RECEIVING
     cancelled: bool = False  # the client disconnected
     declared_bytes: int = 0  # its Content-Length (0: not declared)
+    refined: bool = False  # what the door saw in its query: it asks to be refined
     left: Work | None = None  # planned CPU seconds of the stages not yet done; None: unplanned
     planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
 
@@ -129,8 +131,11 @@ class Admission:
         self.throughput = Throughput()
         self._done_cpu_s = 0.0  # stage CPU seconds done since start
         self._tickets: list[Ticket] = []  # admitted, in deadline order
-        self._typical: Work | None = None  # moving average of the planned requests' work
-        self._per_byte: Work | None = None  # ... of their work per declared byte
+        # moving averages of the planned requests' work, and per declared byte, for refined
+        # and unrefined requests apart (the door knows that much from the query)
+        self._typical: dict[bool, Work] = {}
+        self._per_byte: dict[bool, Work] = {}
+        self.default_refine = False  # a request that does not say is refined (set at load)
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
         self._view_room = asyncio.Event()  # set whenever views in flight are released
 
@@ -177,7 +182,8 @@ class Admission:
             if t.deadline >= before:
                 break
             any_ahead = True
-            add(ahead, t.left if t.left is not None else (self._guess(t.declared_bytes) or {}))
+            add(ahead, t.left if t.left is not None
+                else (self._guess(t.declared_bytes, t.refined) or {}))
         return ahead, any_ahead
 
     def _refusal(self, seconds: float, remaining: float, path: str) -> ServiceError:
@@ -197,24 +203,26 @@ class Admission:
                             "retry after Retry-After seconds", None,
                             headers={"Retry-After": str(retry)})
 
-    def _guess(self, declared_bytes: int) -> Work | None:
+    def _guess(self, declared_bytes: int, refined: bool) -> Work | None:
         """A request's work before it is planned: its declared bytes at the work per byte of
-        the requests planned so far (views cost by their bytes, roughly), else a typical
-        request's; None before any (`learn` seeds both at the warm-up)."""
-        if declared_bytes > 0 and self._per_byte is not None:
-            return {s: v * declared_bytes for s, v in self._per_byte.items()}
-        return self._typical
+        the requests planned so far that were (or were not) refined, as it asks (views cost
+        by their bytes, roughly), else a typical such request's; None before any (`learn`
+        seeds both at the warm-up)."""
+        per_byte = self._per_byte.get(refined)
+        if declared_bytes > 0 and per_byte is not None:
+            return {s: v * declared_bytes for s, v in per_byte.items()}
+        return self._typical.get(refined)
 
-    def learn(self, work: Work, declared_bytes: int) -> None:
-        """A planned request's `work` and size: the door's guess for the next ones."""
+    def learn(self, work: Work, declared_bytes: int, refined: bool) -> None:
+        """A planned request's `work`, size and kind: the door's guess for the next ones."""
         def mix(old: Work | None, new: Work) -> Work:
             return dict(new) if old is None else add({s: 0.9 * v for s, v in old.items()},
                                                      new, 0.1)
 
-        self._typical = mix(self._typical, work)
+        self._typical[refined] = mix(self._typical.get(refined), work)
         if declared_bytes > 0:
-            self._per_byte = mix(self._per_byte,
-                                 {s: v / declared_bytes for s, v in work.items()})
+            self._per_byte[refined] = mix(self._per_byte.get(refined),
+                                          {s: v / declared_bytes for s, v in work.items()})
 
     # ---- the door ---------------------------------------------------------------------------
 
@@ -226,15 +234,14 @@ class Admission:
             return "inflight_bytes"
         return None
 
-    def _late_at_door(self, before: Work, declared_bytes: int, arrived: float, now: float
-                      ) -> ServiceError | None:
-        """429 for a request at the door (its size `declared_bytes`) whose forecast, behind
-        `before` (the admitted work and the waiters ahead of it), misses its deadline."""
-        guess = self._guess(declared_bytes)
+    def _late_at_door(self, before: Work, waiter: "_Waiter", now: float) -> ServiceError | None:
+        """429 for a request at the door whose forecast, behind `before` (the admitted work
+        and the waiters ahead of it), misses its deadline."""
+        guess = self._guess(waiter.declared_bytes, waiter.refined)
         if guess is None:
             return None
         forecast = self.forecast.seconds(add(dict(before), guess))
-        remaining = self.timeout_s - (now - arrived)
+        remaining = self.timeout_s - (now - waiter.arrived)
         if forecast > HEADROOM * remaining:
             return self._refusal(forecast, remaining, "unread")
         return None
@@ -244,11 +251,13 @@ class Admission:
         before = self._ahead(math.inf)[0]
         for waiter in self._waiting:
             if not waiter.wake.done():
-                add(before, self._guess(waiter.declared_bytes) or {})
+                add(before, self._guess(waiter.declared_bytes, waiter.refined) or {})
         return before
 
-    async def wait_for_room(self, declared_bytes: int, arrived: float) -> None:
-        """Return once a request that arrived at `arrived` may be admitted.
+    async def wait_for_room(self, declared_bytes: int, arrived: float,
+                            refined: bool = False) -> None:
+        """Return once a request that arrived at `arrived` may be admitted (`refined`: its
+        query asks for refinement, or leaves it to a refining default).
 
         Waits in FIFO order, its body unread, while the requests or bytes in flight are at
         their limits, up to ``max_waiting`` requests; the caller bounds the wait by the
@@ -257,8 +266,9 @@ class Admission:
         leaves).
         """
         full = self._full(declared_bytes)
-        refusal = self._late_at_door(self._waiting_work(), declared_bytes, arrived,
-                                     time.monotonic())
+        waiter = _Waiter(asyncio.get_running_loop().create_future(), declared_bytes, arrived,
+                         refined)
+        refusal = self._late_at_door(self._waiting_work(), waiter, time.monotonic())
         if refusal is not None:
             raise refusal
         if full is None and not self._waiting:
@@ -269,7 +279,6 @@ class Admission:
             raise self._busy(f"{self.requests} requests in flight and {len(self._waiting)} "
                              f"waiting, the limits are {self.max_requests} and "
                              f"{self.max_waiting}", reason)
-        waiter = _Waiter(asyncio.get_running_loop().create_future(), declared_bytes, arrived)
         self._waiting.append(waiter)
         self.metrics.waiting_requests.set(len(self._waiting))
         try:
@@ -291,20 +300,21 @@ class Admission:
         for waiter in self._waiting:
             if waiter.wake.done():
                 continue
-            refusal = self._late_at_door(before, waiter.declared_bytes, waiter.arrived, now)
+            refusal = self._late_at_door(before, waiter, now)
             if refusal is not None:
                 waiter.wake.set_exception(refusal)
                 continue
             if first and self._full(waiter.declared_bytes) is None:
                 waiter.wake.set_result(None)
             first = False
-            add(before, self._guess(waiter.declared_bytes) or {})
+            add(before, self._guess(waiter.declared_bytes, waiter.refined) or {})
 
     @contextmanager
-    def admit(self, declared_bytes: int, arrived: float) -> Iterator[Ticket]:
+    def admit(self, declared_bytes: int, arrived: float, refined: bool = False
+              ) -> Iterator[Ticket]:
         """Hold a ticket (deadline from `arrived`) until the request has been answered."""
         ticket = Ticket(self, arrived + self.timeout_s, self.timeout_s,
-                        declared_bytes=declared_bytes)
+                        declared_bytes=declared_bytes, refined=refined)
         self.requests += 1
         self._enter(ticket)
         self.metrics.inflight.labels(stage=ticket.stage).inc()
@@ -354,7 +364,7 @@ class Admission:
         self.views += views
         ticket.views += views
         ticket.left, ticket.planned = dict(own), dict(own)
-        self.learn(own, ticket.declared_bytes)
+        self.learn(own, ticket.declared_bytes, ticket.refined)
         self._backlog()
         self._update()
         self._wake()  # the work ahead of the waiters is known better now

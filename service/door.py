@@ -28,6 +28,7 @@ import re
 import time
 import uuid
 from typing import Annotated, Any
+from urllib.parse import parse_qsl
 
 from fastapi import Depends, Request
 from prometheus_client import Counter
@@ -87,6 +88,16 @@ def content_length(scope: Scope) -> int:
             except ValueError:
                 return 0
     return 0
+
+
+def asks_refinement(scope: Scope, default: bool) -> bool:
+    """Whether the query asks for refinement (``?refine=`` other than none), or leaves it to
+    `default`: all the door knows of a request's path before its body."""
+    query: bytes = scope.get("query_string", b"")
+    for key, value in parse_qsl(query.decode("latin-1")):
+        if key == "refine":
+            return value != "none"
+    return default
 
 
 class BodyTooLarge(Exception):
@@ -179,14 +190,15 @@ class Door:
         """Admit the request, then serve it in flight (steps 2-5 of the module doc)."""
         arrived = time.monotonic()
         declared = content_length(scope)
+        refined = asks_refinement(scope, self.admission.default_refine)
         try:
-            await admit(self.admission, declared, arrived)
+            await admit(self.admission, declared, arrived, refined)
         except ServiceError as refusal:  # the body is never read
             await reply.error(refusal)
             self.metrics.refused_at_door.observe(time.monotonic() - arrived)
             return
-        with in_flight(self.admission, self.batcher, reply.request_id, declared,
-                       arrived) as context:
+        with in_flight(self.admission, self.batcher, reply.request_id, declared, arrived,
+                       refined) as context:
             scope[_CONTEXT] = context
             body = Body(receive, context.ticket, declared, self.max_request_bytes)
             await self._until_deadline(scope, context.ticket, body, receive, reply)

@@ -131,7 +131,8 @@ async def run(state: ServiceState, context: RequestContext, images: Sequence[Upl
 # ---- 1. admit (event loop, at the door) --------------------------------------------------
 
 
-async def admit(admission: Admission, declared_bytes: int, arrived: float) -> None:
+async def admit(admission: Admission, declared_bytes: int, arrived: float,
+                refined: bool = False) -> None:
     """Return once a request that arrived at `arrived` (its body unread) may come in.
 
     Raises:
@@ -140,7 +141,7 @@ async def admit(admission: Admission, declared_bytes: int, arrived: float) -> No
     """
     try:
         async with asyncio.timeout(admission.timeout_s + DEADLINE_MARGIN_S):
-            await admission.wait_for_room(declared_bytes, arrived)
+            await admission.wait_for_room(declared_bytes, arrived, refined)
     except TimeoutError:
         admission.metrics.expired.labels(stage=Stage.WAITING, reason="deadline").inc()
         raise ServiceError(504, "deadline_exceeded", f"the request's deadline of "
@@ -150,10 +151,12 @@ async def admit(admission: Admission, declared_bytes: int, arrived: float) -> No
 
 @contextmanager
 def in_flight(admission: Admission, batcher: "Batcher[Any, Any]", request_id: str,
-              declared_bytes: int, arrived: float) -> Iterator[RequestContext]:
+              declared_bytes: int, arrived: float, refined: bool = False
+              ) -> Iterator[RequestContext]:
     """An admitted request's context: its ticket (deadline from `arrived`) and arrival mark,
     both held until its answer has been sent."""
-    with admission.admit(declared_bytes, arrived) as ticket, batcher.arriving() as arrival:
+    with admission.admit(declared_bytes, arrived, refined) as ticket, \
+            batcher.arriving() as arrival:
         yield RequestContext(request_id, ticket, arrival)
 
 

@@ -46,10 +46,13 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
             units = 1 if stage in PER_REQUEST else len(files)
             state.admission.seed(stage, cpu_s, units)
             seeded[stage] = cpu_s / units
-    # the door's guess before the first request is planned: the default path, by bytes
-    default = Path(detection=refine, refinement=refine, mesh=False)
-    state.admission.learn(state.admission.costs.plan(default, len(files)),
-                          sum(len(f) for f in files))
+    # the door's first guesses, by bytes: a refined request on the default path, another one
+    # with boxes (the door cannot see them; the plan, once the body is read, will)
+    size = sum(len(f) for f in files)
+    costs, admission = state.admission.costs, state.admission
+    admission.default_refine = refine and predictor.refiner is not None
+    admission.learn(costs.plan(Path(True, True, False), len(files)), size, True)
+    admission.learn(costs.plan(Path(False, False, False), len(files)), size, False)
     logger.info("forecast seeded, CPU ms a view (a request for mesh, respond): %s",
                 ", ".join(f"{stage} {s * 1000:.1f}" for stage, s in seeded.items()))
 

@@ -93,9 +93,9 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
             await t1.plan(DEFAULT, 8)  # 0.64 s: nothing ahead, admitted
             with a.admit(0, time.monotonic()) as t2:
                 with pytest.raises(ServiceError, match="deadline") as refused:
-                    await t2.plan(DEFAULT, 3)  # (8 + 3) x 0.08 = 0.88 s > 0.8 x 1 s
+                    await t2.plan(DEFAULT, 4)  # (8 + 4) x 0.08 = 0.96 s > 0.9 x 1 s
                 assert refused.value.headers == {"Retry-After": "1"}
-                await t2.plan(BOXES, 8)  # 0.64 + 8 x 0.015 = 0.76 s fits
+                await t2.plan(BOXES, 8)  # 0.64 + 8 x 0.015 = 0.76 s fits in 0.9 s
                 assert t2.left == pytest.approx({"decoding": 0.08, "forward": 0.16,
                                                  "respond": 0.0})
             t1.done("detection", 0.72, 8)  # its detection measured, off the work ahead
@@ -131,7 +131,7 @@ def test_the_retry_after_is_when_the_work_ahead_has_drained() -> None:
         with a.admit(0, time.monotonic()) as t1, a.admit(0, time.monotonic()) as t2:
             await t1.plan(BOXES, 50)  # 5 s of work
             with pytest.raises(ServiceError) as refused:
-                await t2.plan(BOXES, 1)  # 5.1 s forecast, 0.8 s of it fits
+                await t2.plan(BOXES, 1)  # 5.1 s forecast, 0.9 s of it fits
             wait = float(refused.value.headers["Retry-After"])
             assert wait == pytest.approx(5.1 - HEADROOM * 1.0, abs=1.0)  # ceil, and timing
 
@@ -148,7 +148,7 @@ def test_the_door_refuses_by_a_typical_plan_before_the_body_is_read() -> None:
         with a.admit(0, time.monotonic()) as t1:
             await t1.plan(BOXES, 5)  # a typical request: 0.5 s
             with pytest.raises(ServiceError, match="deadline"):
-                await a.wait_for_room(0, time.monotonic())  # 0.5 + 0.5 s > 0.8 s
+                await a.wait_for_room(0, time.monotonic())  # 0.5 + 0.5 s > 0.9 s
         assert a.metrics.admissions.labels(path="unread", outcome="rejected")._value.get() == 1
 
     asyncio.run(main())
