@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from service.errors import ServiceError
-from service.forecast import Costs, CostStage, Forecast, Path, Throughput, Work, add, total
+from service.forecast import CostStage, Forecast, Path, Throughput, Work, add, total
 from service.metrics import Metrics
 from service.stages import Stage
 
@@ -105,9 +105,11 @@ class Ticket:
         """Count the request's views and plan its work (see `Admission.plan`)."""
         await self.admission.plan(self, path, views)
 
-    def done(self, stage: CostStage, cpu_s: float, units: int) -> None:
-        """The request's `stage` took `cpu_s` CPU seconds for `units` views (or 1 request)."""
-        self.admission.done(self, stage, cpu_s, units)
+    def done(self, stage: CostStage, cpu_s: float, units: int,
+             wall_s: float | None = None) -> None:
+        """The request's `stage` took `cpu_s` CPU seconds (`wall_s` on its thread's clock) for
+        `units` views (or 1 request)."""
+        self.admission.done(self, stage, cpu_s, units, wall_s)
 
 
 @dataclass
@@ -127,7 +129,7 @@ class Admission:
         self.requests = 0
         self.views = 0
         self.bytes = 0
-        self.costs = Costs()
+        self.costs = self.forecast.costs
         self.throughput = Throughput()
         self._done_cpu_s = 0.0  # stage CPU seconds done since start
         self._tickets: list[Ticket] = []  # admitted, in deadline order
@@ -141,12 +143,14 @@ class Admission:
 
     # ---- the forecast ---------------------------------------------------------------------
 
-    def seed(self, stage: CostStage, cpu_s: float, units: int) -> None:
+    def seed(self, stage: CostStage, cpu_s: float, units: int,
+             wall_s: float | None = None) -> None:
         """A measurement outside any request (the warm-up's)."""
-        self.costs.observe(stage, cpu_s, units)
+        self.costs.observe(stage, cpu_s, units, wall_s)
         self._show_costs()
 
-    def done(self, ticket: Ticket, stage: CostStage, cpu_s: float, units: int) -> None:
+    def done(self, ticket: Ticket, stage: CostStage, cpu_s: float, units: int,
+             wall_s: float | None = None) -> None:
         """Learn `stage`'s cost from `ticket`'s measurement and take it off the work ahead."""
         planned = ticket.planned.get(stage)
         if planned is not None and planned > 0:
@@ -155,7 +159,7 @@ class Admission:
             self.metrics.forecast_error.labels(stage=stage).observe(cpu_s / planned)
         if ticket.left is not None:
             ticket.left.pop(stage, None)
-        self.costs.observe(stage, cpu_s, units)
+        self.costs.observe(stage, cpu_s, units, wall_s)
         self._done_cpu_s += cpu_s
         self.throughput.sample(self.forecast, self._done_cpu_s, self._backlog())
         self._show_costs()

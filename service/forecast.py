@@ -37,6 +37,7 @@ PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh
 SMOOTHING = 0.2  # weight of a new measurement in a stage's moving average
 
 Work = dict[CostStage, float]  # CPU seconds by stage
+Spent = dict[CostStage, tuple[float, float]]  # measured (CPU seconds, wall seconds) by stage
 
 
 @dataclass(frozen=True)
@@ -72,16 +73,20 @@ def usable_cores() -> int:
 
 @dataclass
 class Costs:
-    """Each stage's moving average of CPU seconds per view (per request for `PER_REQUEST`)."""
+    """Each stage's moving averages: CPU seconds per view (per request for `PER_REQUEST`), and
+    the wall seconds its thread took per CPU second (`wall_per_cpu`: 1 alone on a core, more
+    when the thread waits for a core or the GIL, less for the forward pass's several cores)."""
 
     per_unit: dict[CostStage, float] = field(default_factory=dict)
+    wall_per_cpu: dict[CostStage, float] = field(default_factory=dict)
 
-    def observe(self, stage: CostStage, cpu_s: float, units: int) -> None:
+    def observe(self, stage: CostStage, cpu_s: float, units: int,
+                wall_s: float | None = None) -> None:
         if units <= 0:
             return
-        value = cpu_s / units
-        old = self.per_unit.get(stage)
-        self.per_unit[stage] = value if old is None else (1 - SMOOTHING) * old + SMOOTHING * value
+        _smooth(self.per_unit, stage, cpu_s / units)
+        if wall_s is not None and cpu_s > 0:
+            _smooth(self.wall_per_cpu, stage, wall_s / cpu_s)
 
     def plan(self, path: Path, views: int) -> Work:
         """CPU seconds by stage for a request of `views` views on `path` (stages not yet
@@ -105,22 +110,27 @@ class Forecast:
     prepare_threads: int
     forward_cores: int = 1
     rate: float | None = None  # CPU seconds of stage work done per second, measured under load
+    costs: Costs = field(default_factory=Costs)  # the stages' wall seconds per CPU second
+
+    def _wall(self, stage: CostStage, cpu_s: float) -> float:
+        """A stage's CPU seconds as its thread's wall seconds (as measured; until then: one
+        core, or the forward pass's cores)."""
+        default = 1.0 / self.forward_cores if stage == "forward" else 1.0
+        return cpu_s * self.costs.wall_per_cpu.get(stage, default)
 
     def seconds(self, work: Mapping[CostStage, float]) -> float:
         """When `work` (CPU seconds by stage, the caller's own included) is done, run in
         deadline order on this machine: the largest of the CPU bound and the two pools'."""
         total = sum(work.values())
-        prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
-        inference = sum(v / (self.forward_cores if s == "forward" else 1)
-                        for s, v in work.items() if s not in PREPARE_STAGES)
+        prepare = sum(self._wall(s, v) for s, v in work.items() if s in PREPARE_STAGES)
+        inference = sum(self._wall(s, v) for s, v in work.items() if s not in PREPARE_STAGES)
         rate = self.cores if self.rate is None else min(self.rate, self.cores)
-        return max(total / rate, prepare / min(self.prepare_threads, self.cores),
-                   inference)
+        return max(total / rate, prepare / min(self.prepare_threads, self.cores), inference)
 
     def serial(self, work: Mapping[CostStage, float]) -> float:
         """How long one request's own `work` takes at the least: its stages run one after
         another (its views are decoded and detected in one thread)."""
-        return sum(v / (self.forward_cores if s == "forward" else 1) for s, v in work.items())
+        return sum(self._wall(s, v) for s, v in work.items())
 
 
 @dataclass
@@ -152,6 +162,11 @@ class Throughput:
         self._start = (now, done_cpu_s)
 
 
+def _smooth(averages: dict[CostStage, float], stage: CostStage, value: float) -> None:
+    old = averages.get(stage)
+    averages[stage] = value if old is None else (1 - SMOOTHING) * old + SMOOTHING * value
+
+
 def add(into: Work, more: Mapping[CostStage, float], times: float = 1.0) -> Work:
     """`into` += `times` x `more`, stage by stage (returns `into`)."""
     for stage, value in more.items():
@@ -167,7 +182,7 @@ def total(works: Iterable[Mapping[CostStage, float]]) -> Work:
 
 
 class StageClock:
-    """This thread's CPU seconds by stage, between marks: ``mark(stage)`` ends the stage
+    """This thread's CPU and wall seconds by stage, between marks: ``mark(stage)`` ends the stage
     running (if any) and starts `stage`; `stop` ends the last and returns the spent work.
 
     The prepare step marks it through the Predictor's ``before_view`` (``decoding``,
@@ -175,24 +190,28 @@ class StageClock:
     """
 
     def __init__(self, rename: Mapping[str, CostStage] | None = None) -> None:
-        self.spent: Work = {}
+        self.spent: Spent = {}
         self._rename = rename or {}
         self._stage: CostStage | None = None
-        self._start = time.thread_time()
+        self._start = (time.thread_time(), time.monotonic())
+
+    def _close(self) -> tuple[float, float]:
+        now = (time.thread_time(), time.monotonic())
+        if self._stage is not None:
+            cpu, wall = self.spent.get(self._stage, (0.0, 0.0))
+            self.spent[self._stage] = (cpu + now[0] - self._start[0],
+                                       wall + now[1] - self._start[1])
+        return now
 
     def mark(self, stage: str) -> None:
-        now = time.thread_time()
-        if self._stage is not None:
-            self.spent[self._stage] = self.spent.get(self._stage, 0.0) + now - self._start
+        now = self._close()
         named = self._rename.get(stage, stage)
         if named not in COST_STAGES:
             raise ValueError(f"not a cost stage: {stage!r}")
         self._stage = named
         self._start = now
 
-    def stop(self) -> Work:
-        now = time.thread_time()
-        if self._stage is not None:
-            self.spent[self._stage] = self.spent.get(self._stage, 0.0) + now - self._start
+    def stop(self) -> Spent:
+        self._close()
         self._stage = None
         return self.spent

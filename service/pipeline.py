@@ -51,7 +51,7 @@ from service.batching import (
     DeadlineExceeded,
 )
 from service.errors import ServiceError
-from service.forecast import Path, StageClock, Work
+from service.forecast import Path, Spent, StageClock
 from service.images import parse_boxes, view_error
 from service.settings import Settings
 from service.stages import Stage
@@ -244,14 +244,14 @@ async def decode_and_detect(state: ServiceState, predictor: "Predictor", ticket:
             options.keypoints, refine)
     except Expired as e:
         raise late(state.settings, f"before {e.stage}") from e
-    for stage, cpu_s in spent.items():
-        ticket.done(stage, cpu_s, len(received.files))
+    for stage, (cpu_s, wall_s) in spent.items():
+        ticket.done(stage, cpu_s, len(received.files), wall_s)
     return prepared
 
 
 def prepare(predictor: "Predictor", settings: Settings, check: Callable[[Stage], None] | None,
             received: Received, with_keypoints: bool, refine: bool
-            ) -> "tuple[PreparedRequest, Work]":
+            ) -> "tuple[PreparedRequest, Spent]":
     """Decode, detect and crop every view (prepare pool); and the CPU seconds of each stage.
 
     `Predictor.prepare_files` is the same path as `uhmr reconstruct`: large JPEGs decode at a
@@ -314,8 +314,8 @@ async def batch(state: ServiceState, context: RequestContext,
     except BatcherClosed as e:
         raise ServiceError(503, "not_ready", str(e),
                            headers={"Retry-After": str(s.retry_after_s)}) from e
-    for stage, cpu_s in share.items():
-        ticket.done(stage, cpu_s, prepared.num_views)
+    for stage, (cpu_s, wall_s) in share.items():
+        ticket.done(stage, cpu_s, prepared.num_views, wall_s)
     return reconstruction, info
 
 
@@ -323,7 +323,7 @@ async def batch(state: ServiceState, context: RequestContext,
 
 
 def forward(state: ServiceState, requests: "Sequence[PreparedRequest]"
-            ) -> "list[tuple[Reconstruction, Work]]":
+            ) -> "list[tuple[Reconstruction, Spent]]":
     """The batcher's ``run_batch``: one forward pass over the batch's requests (padded to the
     largest view count), then the refinement of those prepared with ``refine``, both in
     `Predictor.run`. Called on the inference thread, one batch at a time. Each request's
@@ -333,14 +333,18 @@ def forward(state: ServiceState, requests: "Sequence[PreparedRequest]"
     clock = StageClock()
     results = state.predictor.run(requests, mark=clock.mark)
     spent = clock.stop()
-    forward_s = spent.get("forward", 0.0) * state.admission.forecast.forward_cores
+    forward_cpu, forward_wall = spent.get("forward", (0.0, 0.0))
+    forward_cpu *= state.admission.forecast.forward_cores  # its intra-op threads' too
+    refine_cpu, refine_wall = spent.get("refinement", (0.0, 0.0))
     views = sum(r.num_views for r in requests)
     refined = sum(r.num_views for r in requests if r.refine)
-    shares: list[Work] = []
+    shares: list[Spent] = []
     for r in requests:
-        share: Work = {"forward": forward_s * r.num_views / views}
+        part = r.num_views / views
+        share: Spent = {"forward": (forward_cpu * part, forward_wall * part)}
         if r.refine and refined:
-            share["refinement"] = spent.get("refinement", 0.0) * r.num_views / refined
+            share["refinement"] = (refine_cpu * r.num_views / refined,
+                                   refine_wall * r.num_views / refined)
         shares.append(share)
     return list(zip(results, shares, strict=True))
 
@@ -353,10 +357,10 @@ async def respond(state: ServiceState, ticket: Ticket, reconstruction: "Reconstr
     """The answer: the GLB itself (with the timing in headers) or the JSON body."""
     ticket.move(Stage.RESPONDING)
     assert state.predictor is not None  # it served the batch
-    content, timing, cpu_s = await state.prepare_pool.run(
+    content, timing, (cpu_s, wall_s) = await state.prepare_pool.run(
         ticket.deadline, encode_measured, reconstruction, options, info, model_block(state),
         start, state.predictor.body)
-    ticket.done("mesh" if options.with_mesh else "respond", cpu_s, 1)
+    ticket.done("mesh" if options.with_mesh else "respond", cpu_s, 1, wall_s)
     state.metrics.request_seconds.observe(timing["total_ms"] / 1000.0)
     if options.answer != "json":
         headers = {
@@ -399,11 +403,12 @@ def encode_answer(reconstruction: "Reconstruction", options: Options, info: Batc
     return encode_response(body), timing
 
 
-def encode_measured(*args: Any) -> tuple[bytes, dict[str, float], float]:
-    """`encode_answer` (same arguments), and the CPU seconds it took on this thread."""
-    cpu_start = time.thread_time()
+def encode_measured(*args: Any) -> tuple[bytes, dict[str, float], tuple[float, float]]:
+    """`encode_answer` (same arguments), and the CPU and wall seconds it took on this
+    thread."""
+    cpu_start, wall_start = time.thread_time(), time.monotonic()
     content, timing = encode_answer(*args)
-    return content, timing, time.thread_time() - cpu_start
+    return content, timing, (time.thread_time() - cpu_start, time.monotonic() - wall_start)
 
 
 def export_file(answer: Answer, reconstruction: "Reconstruction",

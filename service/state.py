@@ -17,7 +17,7 @@ from service.settings import Settings
 if TYPE_CHECKING:
     from model.inference import Predictor, PreparedRequest, Reconstruction
     from service.batching import Batcher
-    from service.forecast import Work
+    from service.forecast import Spent
 
 
 @dataclass
@@ -28,7 +28,7 @@ class ServiceState:
     metrics: Metrics
     prepare_pool: DeadlinePool
     admission: Admission
-    batcher: "Batcher[PreparedRequest, tuple[Reconstruction, Work]]" = field(init=False)
+    batcher: "Batcher[PreparedRequest, tuple[Reconstruction, Spent]]" = field(init=False)
     predictor: "Predictor | None" = None
     model_info: dict[str, Any] = field(default_factory=dict)
     ready: bool = False

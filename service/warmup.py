@@ -17,7 +17,7 @@ from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
 
 from service.batching import BatchInfo
-from service.forecast import PER_REQUEST, Path, Work, add
+from service.forecast import PER_REQUEST, Path, Spent, Work, add
 from service.pipeline import Mesh, Options, Received, encode_measured, forward, prepare
 from service.state import ServiceState
 
@@ -42,9 +42,9 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     seeded: Work = {}
     for boxes, refined, mesh in paths:
         spent = _measure(state, predictor, Received(files, boxes), refined, mesh)
-        for stage, cpu_s in spent.items():
+        for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
-            state.admission.seed(stage, cpu_s, units)
+            state.admission.seed(stage, cpu_s, units, wall_s)
             seeded[stage] = cpu_s / units
     # the door's first guesses, by bytes: a refined request on the default path, another one
     # with boxes (the door cannot see them; the plan, once the body is read, will)
@@ -58,7 +58,7 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
 
 
 def _measure(state: ServiceState, predictor: "Predictor", received: Received, refine: bool,
-             mesh: Mesh) -> Work:
+             mesh: Mesh) -> Spent:
     """The mean CPU seconds by stage of one request, measured under load: the prepare pool's
     threads each prepare it `_RUNS` times while the inference thread runs a full batch of it
     as each is done (as a burst keeps them busy: on shared or hyper-threaded cores a stage
@@ -70,7 +70,7 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
     copies = max(1, min(settings.max_batch_views, _MAX_SEED_VIEWS) // len(received.files))
     load = [state.prepare_pool.submit(prepare, predictor, settings, None, received, False,
                                       refine) for _ in range(_RUNS * state.prepare_pool.threads)]
-    shares: list[Work] = []
+    shares: list[Spent] = []
     for _ in as_completed(load):  # a batch for each request prepared: a pipeline's duty
         (reconstruction, share), *_ = forward(state, [prepared] * copies)
         shares.append(share)
@@ -81,8 +81,10 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
     return spent
 
 
-def _mean(works: list[Work]) -> Work:
-    out: Work = {}
-    for work in works:
-        add(out, work, 1.0 / len(works))
-    return out
+def _mean(measured: list[Spent]) -> Spent:
+    cpu: Work = {}
+    wall: Work = {}
+    for spent in measured:
+        add(cpu, {s: c for s, (c, _) in spent.items()}, 1.0 / len(measured))
+        add(wall, {s: w for s, (_, w) in spent.items()}, 1.0 / len(measured))
+    return {s: (cpu[s], wall[s]) for s in cpu}

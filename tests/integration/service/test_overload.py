@@ -2,6 +2,7 @@
 a live uvicorn of its own (instrumented: decode and compute calls are counted)."""
 
 import asyncio
+import hashlib
 import socket
 import threading
 import time
@@ -235,4 +236,66 @@ def test_a_burst_is_answered_within_the_limits(tiny_body: Path,
                       for r in ("waiting_requests", "deadline_forecast"))
         assert refused == codes.count(429)
         assert metric(metrics, "uhmr_inflight_requests") == 0
+        monkeypatch.undo()
+
+
+def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refused_undecoded(
+        tiny_body: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Detection made slow (200 ms of CPU a view): after the forecast has learned it, a burst of
+    twice what the deadline allows is served up to the forecast, first come first served,
+    nothing admitted misses its deadline, and the refused requests are never decoded."""
+    import model.inference.predictor as module
+
+    timeout, burn_s, views, size = 2.5, 0.2, 1, 24
+    # one prepare thread: the forecast's bound is then that thread's, which a loaded machine
+    # (this process also runs the client) still gives a core
+    settings = tiny_settings(tiny_body, request_timeout_s=timeout, max_inflight_requests=256,
+                             max_inflight_views=512, max_queued_views=512, prepare_threads=1)
+    with live_server(create_app(settings)) as url:
+        state = running_apps[url].state.uhmr
+        counts = _counting(monkeypatch, state.predictor)
+        real_locate = module.locate_person
+
+        block = bytes(8 << 20)  # about 15 ms of hashing a call: few GIL hand-overs
+
+        def slow_locate(*args: Any, **kwargs: Any) -> Any:
+            """CPU as a detector spends it, outside the GIL (hashlib lets it go)."""
+            start = time.thread_time()
+            while time.thread_time() - start < burn_s:
+                hashlib.sha256(block).digest()
+            return real_locate(*args, **kwargs)
+
+        monkeypatch.setattr(module, "locate_person", slow_locate)
+        files = upload_files(views)
+        for _ in range(15):  # the forecast learns the slow detection from served requests
+            r = httpx.post(url + "/reconstruct", files=files, params={"mesh": "none"},
+                           timeout=30)
+            assert r.status_code == 200, r.text
+        learned = state.admission.costs.per_unit["detection"]
+        assert learned > 0.8 * burn_s
+        decoded_before = counts["decoded"]
+
+        async def fire() -> list[httpx.Response]:
+            limits = httpx.Limits(max_connections=size)
+            async with httpx.AsyncClient(base_url=url, timeout=60, limits=limits) as c:
+                tasks = []
+                for _ in range(size):  # in a known order: each sent after the last started
+                    tasks.append(asyncio.create_task(
+                        c.post("/reconstruct", files=files, params={"mesh": "none"})))
+                    await asyncio.sleep(0.002)  # orders the arrivals; not a timing claim
+                return await asyncio.gather(*tasks)
+
+        codes = [r.status_code for r in asyncio.run(fire())]
+        served = [i for i, c in enumerate(codes) if c == 200]
+        first = next(i for i, c in enumerate(codes) if c != 200)  # the served first comers
+        # what the forecast can admit: the deadline's share of the one thread at the cost
+        per_request = views * learned
+        assert set(codes) <= {200, 429}, codes  # nothing admitted missed its deadline
+        assert first >= 0.5 * timeout / per_request, (codes, per_request)
+        assert 429 in codes
+        # in arrival order: the first comers, and at most a few later ones that fit in room
+        # the forecast found once the early requests were planned
+        assert len(served) - first <= 2, codes
+        assert counts["decoded"] - decoded_before == views * len(served)  # refused: undecoded
+        assert metric(httpx.get(url + "/metrics").text, "uhmr_inflight_requests") == 0
         monkeypatch.undo()

@@ -25,6 +25,13 @@ def test_a_plan_is_views_times_each_stage_and_once_for_the_answer() -> None:
                                   "respond": 0.002})
 
 
+def test_a_stage_slowed_on_its_thread_counts_its_wall_time_in_its_pool() -> None:
+    f = Forecast(cores=2, prepare_threads=1)
+    f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # waited for a core a third of the time
+    assert f.seconds({"detection": 1.0}) == pytest.approx(1.5)
+    assert f.serial({"detection": 1.0}) == pytest.approx(1.5)
+
+
 def test_the_forecast_is_the_tightest_of_the_cpu_and_the_pools() -> None:
     f = Forecast(cores=2, prepare_threads=2, forward_cores=2)
     assert f.seconds({"detection": 1.0, "forward": 1.0}) == pytest.approx(1.0)  # 2 CPU s, 2 cores
@@ -44,6 +51,7 @@ def test_the_stage_clock_counts_this_threads_cpu_by_stage() -> None:
     time.sleep(0.05)  # not CPU
     spent = clock.stop()
     assert list(spent) == ["decoding"]
-    assert 0.02 <= spent["decoding"] < 0.05
+    cpu, wall = spent["decoding"]
+    assert 0.02 <= cpu < 0.05 and wall >= cpu + 0.05  # the sleep: wall, not CPU
     with pytest.raises(ValueError, match="not a cost stage"):
         StageClock().mark("receiving")
