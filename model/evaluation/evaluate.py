@@ -100,6 +100,8 @@ class _RefinedRows:
     before: list[torch.Tensor] = field(default_factory=list)
     after: list[torch.Tensor] = field(default_factory=list)
     keypoint_error: list[torch.Tensor] = field(default_factory=list)
+    keypoint_swapped: list[torch.Tensor] = field(default_factory=list)
+    consistent: list[torch.Tensor] = field(default_factory=list)
     time_ms: float = 0.0
 
     def add(self, ref: RefinedBatch, batch: MultiViewBatch) -> None:
@@ -113,6 +115,10 @@ class _RefinedRows:
         self.time_ms += ref.time_ms
         if ref.keypoint_error_px is not None:
             self.keypoint_error.append(ref.keypoint_error_px.cpu()[mask].float())
+        for parts, value in ((self.keypoint_swapped, ref.keypoint_swapped),
+                             (self.consistent, ref.consistent)):
+            if value is not None:
+                parts.append(value.cpu()[mask].float())
 
     def summary(self, samples: int) -> dict[str, float]:
         out = {f"refined_{k}": v for k, v in self.acc.summary().items()}
@@ -129,6 +135,11 @@ class _RefinedRows:
             if error.numel():
                 out["keypoint_error_px_median"] = float(error.median())
                 out["keypoint_error_over_20px"] = 100.0 * float((error > 20.0).float().mean())
+        for name, parts, sign in (("keypoint_swapped_views", self.keypoint_swapped, 1.0),
+                                  ("inconsistent_views", self.consistent, -1.0)):
+            judged = torch.cat(parts) if parts else torch.zeros(0)
+            if (judged := judged[~judged.isnan()]).numel():  # share of 1s (sign 1) or 0s
+                out[name] = 100.0 * float((sign * (judged - 0.5)).add(0.5).mean())
         return out
 
 
@@ -177,7 +188,8 @@ def evaluate_views(
         keypoints, full-image px) and ``refine_ms_per_request`` (batched wall time); for the
         detector also ``keypoint_error_px_median`` (over the views with keypoints, each view's
         median distance of its points to the true H36M joints they name, px at a 256 px crop)
-        and ``keypoint_error_over_20px`` (% of those views above 20 px).
+        and ``keypoint_error_over_20px`` (% above 20 px), ``keypoint_swapped_views`` (% whose
+        arms' or legs' points swap sides), ``inconsistent_views`` (% judged inconsistent).
     """
     if oracle and oracle not in ORACLES:
         raise EvaluationError(f"oracle must be one of {ORACLES}, got {oracle!r}")

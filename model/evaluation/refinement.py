@@ -42,6 +42,7 @@ if TYPE_CHECKING:
     from model.inference.detection import KeypointDetector, Pose
     from model.inference.outputs import ViewKeypoints
     from model.networks.uhmr import UHMROutput
+    from model.refine import RefineConfig
 
 # `uhmr eval --refine`: where the keypoints come from (none: the network's estimate only)
 KeypointSource = Literal["none", "detector", "gt"]
@@ -103,6 +104,10 @@ class RefinedBatch:
     time_ms: float  # the refiner's wall time for the batch
     keypoint_error_px: torch.Tensor | None = None  # (B, V) the keypoints' median distance to
     # the true H36M joint they name, px at a 256 px crop (NaN: no keypoints); detector only
+    keypoint_swapped: torch.Tensor | None = None  # (B, V) 1.0 where the keypoints swap the
+    # body's sides (`swapped_sides`), 0.0 where not, NaN: no keypoints; detector only
+    consistent: torch.Tensor | None = None  # (B, V) 1.0 where the shared body explains the
+    # view's keypoints, 0.0 where not (`ViewRefinement.consistent`), NaN: not judged
 
 
 class EvalRefiner(Protocol):
@@ -232,6 +237,22 @@ class GtKeypointRefiner:
             error_after_px=ref.error_after_px, time_ms=ref.time_ms)
 
 
+def swapped_sides(found: torch.Tensor, true: torch.Tensor,
+                  groups: Sequence[Sequence[tuple[int, int]]]) -> bool:
+    """Whether keypoints (K, 2) swap the body's sides against the true joints (K, 2) they
+    name: for some group (the arms, the legs) of (left, right) rows, the sum of the distances
+    with each pair's two points exchanged is the smaller one."""
+    for rows in groups:
+        left = torch.tensor([a for a, _ in rows])
+        right = torch.tensor([b for _, b in rows])
+        kept = (found[left] - true[left]).norm(dim=-1) + (found[right] - true[right]).norm(dim=-1)
+        crossed = ((found[left] - true[right]).norm(dim=-1)
+                   + (found[right] - true[left]).norm(dim=-1))
+        if float(crossed.sum()) < float(kept.sum()):
+            return True
+    return False
+
+
 def crop_keypoints(pose: "Pose", crop_matrix: torch.Tensor, zoom: float) -> "ViewKeypoints":
     """A keypoint model's result on an upscaled crop, in full-image pixels.
 
@@ -262,20 +283,25 @@ class DetectorKeypointRefiner:
         dataset: the evaluated dataset (for the crops BlazePose reads).
         images: the same samples at another crop size (e.g. the stored size, sharper than the
             network's input) to read the keypoints from; None = the network's crops.
+        config: the fit's settings (default: the Predictor's, `RefineConfig()`).
     """
 
     mode = "detector"
 
     def __init__(self, body: "SMPL", detector: "KeypointDetector", dataset: MultiViewDataset,
-                 images: MultiViewDataset | None = None) -> None:
+                 images: MultiViewDataset | None = None,
+                 config: "RefineConfig | None" = None) -> None:
         from model.inference.refinement import KeypointStage
-        from model.keypoints.joint_map import load_joint_map
+        from model.keypoints.joint_map import BLAZEPOSE_NAMES, load_joint_map
 
-        self.stage = KeypointStage(body)
+        self.stage = KeypointStage(body, config=config)
         jm = load_joint_map()
         named = (jm.h36m_joints >= 0).nonzero().flatten()
         self.named_points = [jm.indices[int(k)] for k in named]  # BlazePose indices
         self.named_joints = jm.h36m_joints[named]  # the H36M-17 joint each one names
+        names = [BLAZEPOSE_NAMES[i] for i in self.named_points]
+        self.side_groups = [[(names.index(f"left_{p}"), names.index(f"right_{p}")) for p in part]
+                            for part in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))]
         self.detector = detector
         self.dataset = dataset
         self.images = images
@@ -332,6 +358,8 @@ class DetectorKeypointRefiner:
         # how far the keypoints are from the true joints they name (a diagnostic)
         true_px = center[:, :, None] + size[..., None, None] * batch.gt_joints2d  # (B, V, 17, 2)
         kp_error = torch.full((b, v), float("nan"))
+        kp_swapped = torch.full((b, v), float("nan"))
+        consistent = torch.full((b, v), float("nan"))
         has = torch.zeros(b, v, dtype=torch.bool)
         applied = torch.zeros(b, v, dtype=torch.bool)
         before = torch.full((b, v), float("nan"))
@@ -350,6 +378,10 @@ class DetectorKeypointRefiner:
                     found = torch.from_numpy(found_kp.points[self.named_points]).float()
                     dist = (found - true_px[i, j, self.named_joints].cpu()).norm(dim=-1)
                     kp_error[i, j] = dist.median() * CROP_PX / size[i, j].cpu()
+                    kp_swapped[i, j] = float(swapped_sides(
+                        found, true_px[i, j, self.named_joints].cpu(), self.side_groups))
+                if view.consistent is not None:
+                    consistent[i, j] = float(view.consistent)
                 applied[i, j] = view.applied
                 if view.error_before_px is not None:
                     before[i, j] = view.error_before_px
@@ -358,4 +390,4 @@ class DetectorKeypointRefiner:
         dtype, est = out.betas.dtype, refined.estimate
         return RefinedBatch(est.betas.to(dtype), est.body_pose.to(dtype),
                             est.global_orient.to(dtype), has, applied, body_applied, before,
-                            after, time_ms, kp_error)
+                            after, time_ms, kp_error, kp_swapped, consistent)

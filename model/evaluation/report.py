@@ -66,7 +66,9 @@ def refined_table(per_views: dict[int, dict[str, float]], label: str = "refined"
         n, m = errors[-1]
         text += (f"\nKeypoints against the true joints they name ({n} views): median "
                  f"{m['keypoint_error_px_median']:.1f} px at a 256 px crop, "
-                 f"{m['keypoint_error_over_20px']:.0f}% of the views above 20 px.\n")
+                 f"{m['keypoint_error_over_20px']:.0f}% of the views above 20 px, "
+                 f"{m.get('keypoint_swapped_views', float('nan')):.0f}% swapping the body's "
+                 "left and right (arms or legs).\n")
     if all(m["keypoint_views"] == 0.0 for m in per_views.values()):
         text += "\nNo view had keypoints: the refined rows are the network's estimate.\n"
     return text

@@ -59,6 +59,8 @@ class ViewRefinement:
     num_keypoints: int  # confident keypoints used
     error_before_px: float | None  # median reprojection error of those, network's estimate
     error_after_px: float | None  # the same after refinement
+    consistent: bool = True  # False: the shared body cannot explain this view's keypoints (it
+    # was left out of the shared fit, its camera fitted alone); judged from 3 fitted views on
 
 
 @dataclass(frozen=True)
@@ -156,7 +158,8 @@ def reconstruction_to_dict(rec: Reconstruction) -> dict[str, Any]:
             "applied": r.applied, "reason": r.reason, "iterations": r.iterations,
             "time_ms": r.time_ms,
             "views": [{"applied": v.applied, "reason": v.reason, "keypoints": v.num_keypoints,
-                       "error_before_px": v.error_before_px, "error_after_px": v.error_after_px}
+                       "error_before_px": v.error_before_px, "error_after_px": v.error_after_px,
+                       "consistent": v.consistent}
                       for v in r.views],
         }
     if rec.network_estimate is not None:

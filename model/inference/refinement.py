@@ -16,6 +16,7 @@ both estimates alike. Nothing is changed in place: `refine` returns a new estima
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -31,7 +32,45 @@ from model.inference.outputs import NetworkEstimate, RefinementReport, ViewRefin
 from model.inference.prepared import PreparedRequest
 
 if TYPE_CHECKING:
-    from model.refine import Refinement
+    from model.refine import RefineConfig, Refinement
+
+
+# BlazePose points whose side goes together: the arms (with the shoulders), the legs (with
+# the hips), the face; the nose and mouth have no side to swap
+_SIDE_GROUPS = (("shoulder", "elbow", "wrist", "pinky", "index", "thumb"),
+                ("hip", "knee", "ankle", "heel", "foot_index"),
+                ("eye_inner", "eye", "eye_outer", "ear"))
+
+
+def detector_refine_config() -> RefineConfig:
+    """The fit's settings for BlazePose's keypoints (measured in `bench/results/refinement.md`,
+    "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
+    fit before the first step (requests of 2 or more fitted views), confidence squared in the
+    weights, a final robust scale of 0.03 of the view's size, and views the shared body cannot
+    explain left out of it (`RefinementReport` ``consistent``)."""
+    from model.refine import RefineConfig
+
+    return RefineConfig(swap_at=(0,), swap_min_views=2, confidence_power=2.0, robust_scale=0.03,
+                        consistency_candidate=0.04, consistency_threshold=0.10,
+                        consistency_ratio=3.0)
+
+
+def side_groups(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(flip, groups)`` of the BlazePose points `indices` for `model.refine.KeypointRefiner`:
+    the row of each point's left/right mirror (itself where the mirror is not among them) and
+    its side group (`_SIDE_GROUPS`, -1: none)."""
+    from model.keypoints.joint_map import BLAZEPOSE_FLIP, BLAZEPOSE_NAMES
+
+    rows = {int(p): r for r, p in enumerate(indices)}
+    flip = [rows.get(BLAZEPOSE_FLIP[int(p)], r) for r, p in enumerate(indices)]
+    groups = []
+    for p in indices:
+        part = BLAZEPOSE_NAMES[int(p)].removeprefix("left_").removeprefix("right_")
+        groups.append(next((g for g, names in enumerate(_SIDE_GROUPS) if part in names), -1))
+    no_mirror = [r for r, m in enumerate(flip) if m == r]
+    for r in no_mirror:
+        groups[r] = -1
+    return torch.tensor(flip, dtype=torch.int64), torch.tensor(groups, dtype=torch.int64)
 
 
 def not_refined(reason: RefineReason, num_views: int) -> RefinementReport:
@@ -46,11 +85,14 @@ class KeypointStage:
     Args:
         body: the Predictor's body model, on any device (the fit runs in float64 on the CPU).
         iterations: Levenberg-Marquardt steps (`model.refine.RefineConfig.iterations`).
+        config: every setting of the fit (default `RefineConfig()`); `iterations` overrides
+            its own.
     """
 
-    def __init__(self, body: SMPL, iterations: int | None = None) -> None:
+    def __init__(self, body: SMPL, iterations: int | None = None,
+                 config: RefineConfig | None = None) -> None:
         from model.keypoints.joint_map import JointMapError, load_joint_map
-        from model.refine import KeypointRefiner, RefineConfig
+        from model.refine import KeypointRefiner
 
         num_vertices = int(body.v_template.shape[0])
         try:
@@ -64,9 +106,12 @@ class KeypointStage:
             regressor = j_regressor[jm.smpl_joints[named]]
             weights = jm.weights[named]
         self.indices = torch.tensor(indices, dtype=torch.long)
-        config = RefineConfig() if iterations is None else RefineConfig(iterations=iterations)
+        sides = side_groups(indices)
+        config = config or detector_refine_config()
+        if iterations is not None:
+            config = dataclasses.replace(config, iterations=iterations)
         self.refiner = KeypointRefiner(body, regressor, config,
-                                       point_weights=weights.to(torch.float64))
+                                       point_weights=weights.to(torch.float64), sides=sides)
 
     def targets(self, requests: Sequence[PreparedRequest], v_max: int
                 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -102,7 +147,8 @@ class KeypointStage:
                                         else "no_keypoints")
                 views.append(ViewRefinement(
                     bool(out.view_applied[i, j]), reason, int(out.num_keypoints[i, j]),
-                    None if np.isnan(before) else before, None if np.isnan(after) else after))
+                    None if np.isnan(before) else before, None if np.isnan(after) else after,
+                    bool(out.consistent[i, j])))
             applied = bool(out.body_applied[i]) or any(v.applied for v in views)
             reports.append(RefinementReport(
                 applied, "refined" if applied else _request_reason(views), out.iterations,

@@ -15,6 +15,7 @@ class RefineConfig:
     damping: float = 1e-2  # initial LM damping (x the Hessian's diagonal), per request
     max_step_rad: float = 1.0  # trust region: a step turning any rotation more is scaled down
     min_confidence: float = 0.3  # a keypoint counts as confident from this confidence on
+    confidence_power: float = 1.0  # a confident point weighs confidence ** this
     min_keypoints: int = 6  # a view with fewer confident keypoints keeps the network's camera
     robust_scale: float = 0.04  # Geman-McClure sigma at the end, fraction of the view's size
     robust_scale_start: float = 0.2  # sigma at the first step (annealed geometrically)
@@ -24,3 +25,17 @@ class RefineConfig:
     betas_weight: float = 1e-4  # squared betas (their prior is N(0, 1))
     betas_change_weight: float = 1e-3  # squared change of the betas
     limit_weight: float = 1.0  # squared rotation beyond the joint limits, rad^2
+    # left/right: before these iterations each view's arms, legs and face take the side
+    # (as given or swapped) the current fit explains better (`model.refine.hypotheses`)
+    swap_at: tuple[int, ...] = ()
+    swap_min_views: int = 1  # ... in requests of at least this many fitted views
+    # consistency (`model.refine.hypotheses.leave_out_inconsistent`): a fitted view whose
+    # residuals' `consistency_quantile` (fraction of the view's size) after the shared fit
+    # exceeds `consistency_candidate` is left out and its camera fitted alone; it is
+    # inconsistent if its quantile then exceeds `consistency_threshold`
+    consistency_quantile: float = 0.75
+    consistency_candidate: float = float("inf")
+    consistency_threshold: float = float("inf")
+    consistency_ratio: float = 0.0  # and each above this many times the request's median
+    consistency_min_views: int = 3  # judged from this many fitted views in a request on
+    reject_iterations: int = 4  # steps of each of the two refits after a rejection

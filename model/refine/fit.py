@@ -30,18 +30,9 @@ each request adapts to that request only, every step solves that request's own n
 equations, and everything runs in float64, so a request's result does not depend on the
 others in its batch. A request whose objective did not fall keeps the network's estimate.
 
-Each step is scaled down, as a whole, until no rotation vector in it (a body joint's or a
-view's) is longer than ``max_step_rad``: a trust region. The keypoints hardly see some
-directions (a joint's twist, a limb's end), so the normal matrix has eigenvalues down to the
-priors' weights w (1e-4 to 3e-4 against 0.8 in the test named below: cond 2.4e3), and
-Marquardt's damping, a multiple of the diagonal, is as small as they are there. Along a direction of
-data curvature j^2 the step is ``j r / (j^2 + w)``: up to ``r / (2 sqrt(w))`` long (14 rad at
-r = 0.5 box, w = 3e-4), far outside the linearisation, and it moves by up to ``r / w`` per
-change of j. `tests/unit/inference/test_refinement.py` (random network, random keypoints)
-measured it: a first step of 8 rad at a knee, and the network's float32 noise (3e-6 with the
-batch) ~800x larger in the result; limited to 1 rad, 30x. A step within 1 rad is left as it
-is: on 100 synthetic test samples (1 and 4 views) one step in 1600 was scaled, with gt
-keypoints and with BlazePose's alike.
+Each step stays inside a trust region (`model.refine.solver`). Before the iterations of
+``swap_at`` each view's left/right sides are chosen by the fit, and after the fit the views the
+shared body does not explain are left out of it (`model.refine.hypotheses`).
 """
 
 import dataclasses
@@ -56,9 +47,11 @@ from model.body.smpl import SMPL
 from model.inference.choices import RefineReason
 from model.refine.body import KeypointBody
 from model.refine.config import RefineConfig
+from model.refine.hypotheses import choose_sides, leave_out_inconsistent
 from model.refine.objective import Objective, median_error
 from model.refine.priors import joint_limit_bounds
 from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, Problem, State, residuals
+from model.refine.solver import Steps, levenberg_marquardt
 
 # The fit's reasons (of `model.inference.choices.RefineReason`, the one list of them)
 REFINED: RefineReason = "refined"  # the view's camera (and the shared body) were refined
@@ -84,6 +77,8 @@ class Refinement:
     error_after_px: torch.Tensor  # (B, V) the same for the result
     loss_before: torch.Tensor  # (B,) objective at the network's estimate
     loss_after: torch.Tensor  # (B,) objective at the fit's end (before any revert)
+    consistent: torch.Tensor  # (B, V) bool: the shared body explains the view's keypoints
+    sides_swapped: torch.Tensor  # (B, V) bool: some side group's keypoints were swapped
     reasons: tuple[tuple[RefineReason, ...], ...]  # per request, per real view: REFINED, ...
     iterations: int  # Levenberg-Marquardt iterations run
     time_ms: float  # wall time of the whole call
@@ -94,7 +89,7 @@ class _Setup:
     """One batch's fixed parts of the fit (float64, CPU)."""
 
     mask: torch.Tensor  # (B, V) bool real views
-    confident: torch.Tensor  # (B, V, K) bool confident points of real views
+    conf: torch.Tensor  # (B, V, K) the targets' confidences at real views, 0 elsewhere
     num_keypoints: torch.Tensor  # (B, V) confident points per view
     fit: torch.Tensor  # (B, V) bool views whose camera is refined
     free: torch.Tensor  # (B, P) bool parameters that may move
@@ -109,9 +104,12 @@ class _Solved:
     state: State
     e2_before: torch.Tensor  # (B, V, K) squared normalised residuals at the start
     e2: torch.Tensor  # (B, V, K) at the end
-    loss_before: torch.Tensor  # (B,)
+    loss_before: torch.Tensor  # (B,) of the consistent views
     loss_after: torch.Tensor  # (B,)
     iterations: int
+    confident: torch.Tensor  # (B, V, K) bool confident points (the sides as chosen)
+    swapped: torch.Tensor  # (B, V) bool some side group was swapped
+    inconsistent: torch.Tensor  # (B, V) bool views left out of the shared body
 
 
 class KeypointRefiner:
@@ -125,16 +123,22 @@ class KeypointRefiner:
         point_weights: (K,) in (0, 1], how much each target point counts in the data term
             (e.g. how precisely a detector places it); they weight the confident points but do
             not decide which points are confident (that is the confidence alone). None: 1.
+        sides: ``(flip, groups)``, each (K,) int: the index of each point's left/right mirror
+            and the side group it goes with (-1: none), for `RefineConfig.swap_at`
+            (`model.refine.hypotheses`); None: the sides are taken as given.
     """
 
     def __init__(self, body: SMPL, regressor: torch.Tensor,
                  config: RefineConfig | None = None,
-                 point_weights: torch.Tensor | None = None) -> None:
+                 point_weights: torch.Tensor | None = None,
+                 sides: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         self.config = config or RefineConfig()
         self.points = KeypointBody(body, regressor)
         k = int(regressor.shape[0])
         self.point_weights = (torch.ones(k, dtype=torch.float64) if point_weights is None
                               else point_weights.detach().to("cpu", torch.float64).reshape(k))
+        self.sides = None if sides is None else (sides[0].to(torch.int64).reshape(k),
+                                                 sides[1].to(torch.int64).reshape(k))
         self.limit_lo, self.limit_hi = joint_limit_bounds()
 
     @property
@@ -272,53 +276,78 @@ class KeypointRefiner:
             center=principal_point.to(f64) * mask[..., None],
             size=size, target=target, fit=fit.to(f64),
         )  # fmt: skip
-        weight = conf * confident * problem.fit[..., None] * self.point_weights  # (B, V, K)
-        weight = weight / weight.sum(dim=-1, keepdim=True).clamp_min(1e-12)  # per-view mean
+        weight = self._weights(conf, problem.fit)
         # parameters that can move: the body where some view is fitted, fitted views' cameras
         free = torch.cat([fit.any(dim=1, keepdim=True).expand(b, NUM_BODY_PARAMS),
                           fit[..., None].expand(b, v, NUM_VIEW_PARAMS).flatten(1)], dim=1)
         objective = Objective(self.points, cfg, problem, weight, betas0,
                               (self.limit_lo, self.limit_hi))
-        return _Setup(mask, confident & mask[..., None], num_kp, fit, free, problem,
-                      objective)
+        return _Setup(mask, conf, num_kp, fit, free, problem, objective)
+
+    def _weights(self, conf: torch.Tensor, fit: torch.Tensor) -> torch.Tensor:
+        """(B, V, K) data weights: confidence x point weight of the confident points of the
+        fitted views `fit` (B, V), normalised to a mean per view."""
+        confident = conf >= self.config.min_confidence
+        weight = (conf ** self.config.confidence_power * confident * fit[..., None]
+                  * self.point_weights)  # (B, V, K)
+        return weight / weight.sum(dim=-1, keepdim=True).clamp_min(1e-12)
 
     def _solve(self, setup: _Setup) -> _Solved:
         """Levenberg-Marquardt from the network's estimate (the zero state), IRLS at a robust
-        scale falling geometrically over the fixed number of iterations; per request, a step
-        is kept only where it lowers that request's objective, and its damping adapts."""
+        scale falling geometrically over the fixed number of iterations (`model.refine.solver`),
+        each view's sides chosen before the iterations of `RefineConfig.swap_at`; then the
+        inconsistent views left out of the shared body and their cameras fitted alone."""
         cfg = self.config
         objective = setup.objective
         b, v = setup.mask.shape
         iterations = cfg.iterations
         sigmas = [cfg.robust_scale_start * (cfg.robust_scale / cfg.robust_scale_start)
                   ** (i / max(iterations - 1, 1)) for i in range(iterations)]
-        state = self._zero_state(objective.betas0, b, v)
-        system = objective.linear_system(state, sigmas[0] if sigmas else None)
-        e2, prior, hess, grad = system.e2, system.prior, system.hess, system.grad
-        e2_before = e2
-        loss_before = objective.data(e2, cfg.robust_scale) + prior
+        zero = self._zero_state(objective.betas0, b, v)
+        state, conf = zero, setup.conf
         damping = torch.full((b,), cfg.damping, dtype=torch.float64)
-        for i, sigma in enumerate(sigmas):
-            assert hess is not None and grad is not None  # only the last step has none
-            # one linearisation per step: the candidate's, kept if the step is accepted
-            # (the Hessian of a rejected request keeps the IRLS weights of its last sigma)
-            current = objective.data(e2, sigma) + prior
-            delta = _within_trust_region(_damped_step(hess, grad, damping) * setup.free, v,
-                                         cfg.max_step_rad)  # (B, P)
-            candidate = state.step(delta)
-            last = i == iterations - 1
-            new_system = objective.linear_system(candidate, None if last else sigmas[i + 1])
-            new = objective.data(new_system.e2, sigma) + new_system.prior
-            accept = (new < current) & new.isfinite()  # (B,)
-            state = _select(accept, candidate, state)
-            e2 = torch.where(accept[:, None, None], new_system.e2, e2)
-            prior = torch.where(accept, new_system.prior, prior)
-            if new_system.hess is not None and new_system.grad is not None:
-                hess = torch.where(accept[:, None, None], new_system.hess, hess)
-                grad = torch.where(accept[:, None], new_system.grad, grad)
-            damping = torch.where(accept, damping / 3.0, damping * 4.0).clamp(1e-6, 1e6)
-        loss_after = objective.data(e2, cfg.robust_scale) + prior
-        return _Solved(state, e2_before, e2, loss_before, loss_after, iterations)
+        swaps = {i for i in cfg.swap_at if 0 <= i < iterations} if self.sides else set()
+        cuts = sorted({0, iterations} | swaps)
+        target = setup.problem.target
+        steps = Steps(state, *self._value(objective, state), damping) if not sigmas else None
+        for start, end in zip(cuts, cuts[1:], strict=False):
+            if start in swaps:
+                target, conf, objective = self._choose_sides(setup, state, sigmas[start])
+            steps = levenberg_marquardt(objective, state, setup.free, sigmas[start:end],
+                                        damping, cfg.max_step_rad)
+            state, damping = steps.state, steps.damping
+        assert steps is not None
+        bad, check, steps = leave_out_inconsistent(objective, steps, setup.fit, setup.free,
+                                                   cfg)
+        e2_before, prior_before = self._value(objective, zero)
+        confident = (conf >= cfg.min_confidence) & setup.mask[..., None]
+        swapped = (target != setup.problem.target).any(dim=-1).any(dim=-1) & setup.mask
+        return _Solved(steps.state, e2_before, steps.e2,
+                       check.data(e2_before, cfg.robust_scale) + prior_before,
+                       check.data(steps.e2, cfg.robust_scale) + steps.prior, iterations,
+                       confident, swapped, bad)
+
+    @staticmethod
+    def _value(objective: Objective, state: State) -> tuple[torch.Tensor, torch.Tensor]:
+        system = objective.linear_system(state, None)
+        return system.e2, system.prior
+
+    def _choose_sides(self, setup: _Setup, state: State, sigma: float
+                      ) -> tuple[torch.Tensor, torch.Tensor, Objective]:
+        """The targets, confidences and objective with each view's sides as `state` explains
+        them better (`model.refine.hypotheses.choose_sides`), from the keypoints as given."""
+        assert self.sides is not None
+        problem = setup.problem
+        projected = (residuals(self.points, problem, state) * problem.size[..., None, None]
+                     + problem.target)
+        target, conf = choose_sides(problem.target, setup.conf, projected, problem,
+                                    self.point_weights, *self.sides, sigma)
+        # the sides of a request with too few fitted views are taken as given
+        given = setup.fit.sum(dim=1) < self.config.swap_min_views  # (B,)
+        target = torch.where(given[:, None, None, None], problem.target, target)
+        conf = torch.where(given[:, None, None], setup.conf, conf)
+        return target, conf, setup.objective.with_parts(
+            dataclasses.replace(problem, target=target), self._weights(conf, problem.fit))
 
     def _result(self, setup: _Setup, solved: _Solved, global_orient: torch.Tensor,
                 translation: torch.Tensor) -> Refinement:
@@ -333,9 +362,9 @@ class KeypointRefiner:
         view_applied = fit & keep
         state = solved.state
         scale = problem.size[..., None]
-        before = median_error(solved.e2_before.sqrt() * scale, setup.confident)
+        before = median_error(solved.e2_before.sqrt() * scale, solved.confident)
         after = median_error(torch.where(keep[..., None], solved.e2, solved.e2_before).sqrt()
-                             * scale, setup.confident)
+                             * scale, solved.confident)
         reasons = tuple(
             tuple(REFINED if bool(view_applied[i, j]) else
                   (TOO_FEW_KEYPOINTS if not bool(fit[i, j]) else NOT_IMPROVED)
@@ -357,39 +386,10 @@ class KeypointRefiner:
             error_after_px=after,
             loss_before=solved.loss_before,
             loss_after=solved.loss_after,
+            consistent=mask & ~solved.inconsistent,
+            sides_swapped=solved.swapped & keep,
             reasons=reasons,
             iterations=solved.iterations,
             time_ms=0.0,  # set by `refine`
         )
 
-
-def _damped_step(hess: torch.Tensor, grad: torch.Tensor, damping: torch.Tensor
-                 ) -> torch.Tensor:
-    """The Levenberg-Marquardt step (B, P): ``-(H + lambda diag(H) + 1e-9 I)^-1 g``, by
-    Cholesky, by LU for a request whose damped matrix is not numerically SPD; NaN -> 0."""
-    lm = hess + torch.diag_embed(damping[:, None] * hess.diagonal(dim1=1, dim2=2) + 1e-9)
-    chol, info = torch.linalg.cholesky_ex(lm)  # SPD: GN Hessian + damping
-    delta = -torch.cholesky_solve(grad[..., None], chol)[..., 0]
-    if bool((info != 0).any()):  # not numerically SPD: LU for those requests only
-        lu = -torch.linalg.solve(lm, grad[..., None])[..., 0]
-        delta = torch.where((info != 0)[:, None], lu, delta)
-    return delta.nan_to_num(0.0, 0.0, 0.0)
-
-
-def _within_trust_region(delta: torch.Tensor, v: int, radius: float) -> torch.Tensor:
-    """Steps (B, 79 + 6V), each scaled so that none of its rotation vectors (23 joints, V
-    views) is longer than `radius` rad; a step within it is returned as it is."""
-    b = delta.shape[0]
-    joints = delta[:, :69].reshape(b, 23, 3).norm(dim=-1)  # (B, 23)
-    views = delta[:, NUM_BODY_PARAMS:].reshape(b, v, NUM_VIEW_PARAMS)[..., :3].norm(dim=-1)
-    longest = torch.cat([joints, views], dim=1).amax(dim=1)  # (B,)
-    return delta * (radius / longest.clamp_min(radius))[:, None]
-
-
-def _select(mask: torch.Tensor, a: State, b: State) -> State:
-    """Per request (B,) `a` where `mask`, else `b`."""
-    def pick(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        return torch.where(mask.view(-1, *([1] * (x.dim() - 1))), x, y)
-
-    return State(pick(a.d_pose, b.d_pose), pick(a.betas, b.betas), pick(a.d_rot, b.d_rot),
-                 pick(a.d_t, b.d_t))

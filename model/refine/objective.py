@@ -79,6 +79,13 @@ class Objective:
         self.prior_diag = self._prior_diagonal()
         self._eye23 = torch.eye(23, dtype=torch.float64)
 
+    def with_parts(self, problem: Problem | None = None, weight: torch.Tensor | None = None
+                   ) -> "Objective":
+        """The same objective with another problem (e.g. other targets) or data weights."""
+        return Objective(self.points, self.config, problem or self.problem,
+                         self.weight if weight is None else weight, self.betas0,
+                         (self.limit_lo, self.limit_hi))
+
     def data(self, e2: torch.Tensor, sigma: float) -> torch.Tensor:
         """The data term (B,) of squared residuals `e2` at robust scale `sigma`."""
         return (self.weight * geman_mcclure(e2, sigma)).sum(dim=(1, 2))

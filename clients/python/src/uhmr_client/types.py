@@ -118,12 +118,13 @@ class ViewRefinement:
     keypoints: int  # confident keypoints the fit used
     error_before_px: float | None  # median reprojection error, network's estimate
     error_after_px: float | None  # the same after refinement
+    consistent: bool = True  # False: the shared body cannot explain this view's keypoints
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ViewRefinement:
         return cls(bool(d["applied"]), str(d["reason"]), int(d["keypoints"]),
                    _optional_float(d.get("error_before_px")),
-                   _optional_float(d.get("error_after_px")))
+                   _optional_float(d.get("error_after_px")), bool(d.get("consistent", True)))
 
 
 @dataclass(frozen=True)
