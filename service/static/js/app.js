@@ -306,7 +306,10 @@ function showRefinement(ref) {
     const li = document.createElement("li");
     const err = v.error_before_px != null && v.error_after_px != null
       ? `: median error ${v.error_before_px.toFixed(1)} → ${v.error_after_px.toFixed(1)} px` : "";
-    li.textContent = `view ${i}: ${v.reason}, ${v.keypoints} keypoints${err}`;
+    const odd = v.consistent === false
+      ? " (inconsistent: the shared body does not explain this view; left out of it)" : "";
+    li.textContent = `view ${i}: ${v.reason}, ${v.keypoints} keypoints${err}${odd}`;
+    if (odd) li.className = "inconsistent";
     ul.append(li);
   });
   box.append(head, ul);
