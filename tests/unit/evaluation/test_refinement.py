@@ -22,6 +22,7 @@ from model.evaluation.refinement import (
     crop_keypoints,
     gt_keypoints,
     keypoint_draws,
+    swapped_sides,
 )
 from model.evaluation.report import markdown_report, plot_views
 from model.networks.uhmr import UHMR
@@ -204,3 +205,11 @@ def test_cli_refine_detector_on_a_tiny_set(data_dir: Path, tmp_path: Path) -> No
         else:
             assert m["keypoint_error_px_median"] >= 0.0
     assert "refined, detector keypoints" in (out / "report.md").read_text()
+
+
+def test_swapped_sides_sees_a_limb_pair_on_the_wrong_side() -> None:
+    true = torch.tensor([[0.0, 0.0], [10.0, 0.0], [0.0, 50.0], [10.0, 50.0]])
+    groups = [[(0, 1)], [(2, 3)]]  # arms (left, right), legs (left, right)
+    assert not swapped_sides(true + 1.0, true, groups)
+    legs = true[[0, 1, 3, 2]]  # the legs' points exchanged
+    assert swapped_sides(legs, true, groups)
