@@ -1,13 +1,13 @@
 """The forecast's seed: every stage's cost measured at start-up, before the first request.
 
 `seed_forecast` runs the service's own steps (`service.pipeline.prepare`, `forward`,
-`encode_measured`) on two views of a person shipped with the service (`VIEW_FILES`: renders of
-the default body, see service/assets/README.md) on each path (boxes given, parameters only;
-detection, with refinement where the predictor has a keypoint model, and a mesh answer), under
-load: every prepare thread preparing while the inference thread runs full batches. The mean CPU
-seconds seed the stages (`Admission.seed`), so the first burst is admitted by what its path
-costs on a busy machine; the default path's plan for these views, by their bytes, is the
-door's first guess of a request (`Admission.learn`).
+`service.answer.encode_measured`) on two views of a person shipped with the service
+(`VIEW_FILES`: renders of the default body, see service/assets/README.md) on each path (boxes
+given, parameters only; detection, with refinement where the predictor has a keypoint model,
+and a mesh answer), under load: every prepare thread preparing while the inference thread runs
+a full batch as each is done. The mean CPU seconds seed the stages (`Admission.seed`), so the
+first burst is admitted by what its path costs on a busy machine; the two paths' plans for
+these views, by their bytes, are the door's first guesses of a request (`Admission.learn`).
 """
 
 import logging
@@ -16,9 +16,10 @@ from concurrent.futures import as_completed
 from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
 
+from service.answer import Mesh, Options, encode_measured
 from service.batching import BatchInfo
 from service.forecast import PER_REQUEST, Path, Spent, Work, add
-from service.pipeline import Mesh, Options, Received, encode_measured, forward, prepare
+from service.pipeline import Received, forward, prepare
 from service.state import ServiceState
 
 if TYPE_CHECKING:

@@ -11,9 +11,9 @@ from fastapi.responses import Response
 
 from model.inference.choices import RefineMode
 from service import pipeline
+from service.answer import FILE_MEDIA_TYPES, Mesh, Options
 from service.door import PATH, Context
 from service.errors import ErrorCode, error_body
-from service.pipeline import FILE_MEDIA_TYPES, Mesh
 from service.schemas import ErrorResponse, ReconstructResponse
 from service.state import get_state, require_api_key
 
@@ -100,6 +100,6 @@ async def reconstruct(request: Request, context: Context, images: Images, boxes:
 
     Requests arriving together are batched into one forward pass (see /info).
     """
-    options = pipeline.Options(boxes=boxes, mesh=mesh, refine=refine, keypoints=keypoints,
+    options = Options(boxes=boxes, mesh=mesh, refine=refine, keypoints=keypoints,
                                accept=accept)
     return await pipeline.run(get_state(request), context, images, options)
