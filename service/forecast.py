@@ -103,9 +103,7 @@ class Forecast:
         cores: CPUs the process may use.
         prepare_threads: the prepare pool's threads.
         forward_cores: cores the forward pass keeps busy (torch's intra-op threads on a CPU;
-            1 on a GPU, whose host thread waits): its wall seconds per CPU second of the
-            inference thread until measured. The forward pass's CPU seconds are that thread's
-            own; `rate`, measured in the same seconds, makes up for its helpers'.
+            1 on a GPU, whose host thread waits).
     """
 
     cores: int

@@ -298,6 +298,7 @@ def forward(state: ServiceState, requests: "Sequence[PreparedRequest]"
     results = state.predictor.run(requests, mark=clock.mark)
     spent = clock.stop()
     forward_cpu, forward_wall = spent.get("forward", (0.0, 0.0))
+    forward_cpu *= state.admission.forecast.forward_cores  # its intra-op threads' too
     refine_cpu, refine_wall = spent.get("refinement", (0.0, 0.0))
     views = sum(r.num_views for r in requests)
     refined = sum(r.num_views for r in requests if r.refine)

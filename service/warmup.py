@@ -5,9 +5,8 @@
 (`VIEW_FILES`: renders of the default body, see service/assets/README.md) on each path (boxes
 given, parameters only; detection, with refinement where the predictor has a keypoint model,
 and a mesh answer), under load: every prepare thread preparing while the inference thread runs
-a full batch as each is done. The mean CPU seconds seed the stages (`Admission.seed`), and the
-CPU seconds done per second meanwhile the forecast's rate, so the first burst is admitted by
-what its path costs on a busy machine; the two paths' plans for
+a full batch as each is done. The mean CPU seconds seed the stages (`Admission.seed`), so the
+first burst is admitted by what its path costs on a busy machine; the two paths' plans for
 these views, by their bytes, are the door's first guesses of a request (`Admission.learn`).
 """
 
@@ -42,15 +41,12 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     paths: list[tuple[list[list[float]] | None, bool, Mesh]] = [
         ([_BOX] * len(files), False, "none"), (None, refine, "glb")]
     seeded: Work = {}
-    rates = []
     for boxes, refined, mesh in paths:
-        spent, rate = _measure(state, predictor, Received(files, boxes), refined, mesh)
-        rates.append(rate)
+        spent = _measure(state, predictor, Received(files, boxes), refined, mesh)
         for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
             state.admission.seed(stage, cpu_s, units, wall_s)
             seeded[stage] = cpu_s / units
-    state.admission.forecast.rate = min(rates)  # the busier path's
     # the door's first guesses, by bytes: a refined request on the default path, another one
     # with boxes (the door cannot see them; the plan, once the body is read, will)
     size = sum(len(f) for f in files)
@@ -63,11 +59,11 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
 
 
 def _measure(state: ServiceState, predictor: "Predictor", received: Received, refine: bool,
-             mesh: Mesh) -> tuple[Spent, float]:
+             mesh: Mesh) -> Spent:
     """The mean CPU seconds by stage of one request, measured under load: the prepare pool's
     threads each prepare it `_RUNS` times while the inference thread runs a full batch of it
     as each is done (as a burst keeps them busy: on shared or hyper-threaded cores a stage
-    costs more CPU then than alone); and the stage CPU seconds done per second meanwhile."""
+    costs more CPU then than alone)."""
     options = Options(boxes=None, mesh=mesh, refine=None, keypoints=False, accept=None)
     settings = state.settings
     prepared, _ = prepare(predictor, settings, None, received, False, refine)
@@ -75,20 +71,15 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
     copies = max(1, min(settings.max_batch_views, _MAX_SEED_VIEWS) // len(received.files))
     load = [state.prepare_pool.submit(prepare, predictor, settings, None, received, False,
                                       refine) for _ in range(_RUNS * state.prepare_pool.threads)]
-    start = time.monotonic()
     shares: list[Spent] = []
     for _ in as_completed(load):  # a batch for each request prepared: a pipeline's duty
         (reconstruction, share), *_ = forward(state, [prepared] * copies)
         shares.append(share)
-    wall_s = time.monotonic() - start
-    prepared_spent = [f.result()[1] for f in load]
-    done_cpu_s = sum(c for spent in prepared_spent for c, _ in spent.values()) + copies * sum(
-        c for share in shares for c, _ in share.values())
-    spent = _mean(prepared_spent) | _mean(shares)
+    spent = _mean([f.result()[1] for f in load]) | _mean(shares)
     _, _, encode_s = encode_measured(reconstruction, options, BatchInfo(0.0, 0.0, 1, 1), {},
                                      time.monotonic(), predictor.body)
     spent["mesh" if options.with_mesh else "respond"] = encode_s
-    return spent, done_cpu_s / wall_s
+    return spent
 
 
 def _mean(measured: list[Spent]) -> Spent:
