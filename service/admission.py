@@ -210,12 +210,16 @@ class Admission:
     def _guess(self, declared_bytes: int, refined: bool) -> Work | None:
         """A request's work before it is planned: its declared bytes at the work per byte of
         the requests planned so far that were (or were not) refined, as it asks (views cost
-        by their bytes, roughly), else a typical such request's; None before any (`learn`
-        seeds both at the warm-up)."""
+        by their bytes, roughly), or a typical such request's where that is less; None
+        before any (`learn` seeds both at the warm-up)."""
+        typical = self._typical.get(refined)
         per_byte = self._per_byte.get(refined)
-        if declared_bytes > 0 and per_byte is not None:
-            return {s: v * declared_bytes for s, v in per_byte.items()}
-        return self._typical.get(refined)
+        if declared_bytes <= 0 or per_byte is None or typical is None:
+            return typical
+        # the smaller of the two: a few large images are not many views, and the door only
+        # refuses what surely cannot make it (the plan, once the views are known, is exact)
+        by_bytes = {s: v * declared_bytes for s, v in per_byte.items()}
+        return by_bytes if sum(by_bytes.values()) < sum(typical.values()) else typical
 
     def learn(self, work: Work, declared_bytes: int, refined: bool) -> None:
         """A planned request's `work`, size and kind: the door's guess for the next ones."""
@@ -242,8 +246,8 @@ class Admission:
         """429 for a request at the door whose forecast, behind `before` (the admitted work
         and the waiters ahead of it), misses its deadline."""
         guess = self._guess(waiter.declared_bytes, waiter.refined)
-        if guess is None:
-            return None
+        if guess is None or not any(v > 0 for v in before.values()):
+            return None  # nothing ahead: it goes in (as `plan` lets a request in alone)
         forecast = self.forecast.seconds(add(dict(before), guess))
         remaining = self.timeout_s - (now - waiter.arrived)
         if forecast > HEADROOM * remaining:

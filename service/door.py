@@ -15,9 +15,10 @@ is mounted at: Ray Serve's ``route_prefix``, a proxy's prefix) also passes, in t
    the route as one `RequestContext` through `request_context` (the route's ``Context``);
 4. its deadline: at the deadline plus `DEADLINE_MARGIN_S` the door answers 504 and cancels what
    is left; a client that disconnects after sending its body cancels it the same way;
-5. the body cap: a declared Content-Length over ``max_request_bytes`` is refused with 413 before
-   the body is read; the bytes that arrive are counted (into the ticket, and against the cap),
-   and once past the cap whatever the app answers is replaced by the 413.
+5. the body cap: a declared Content-Length over ``max_request_bytes`` is refused with 413
+   before admission and before the body is read; the bytes that arrive are counted (into the
+   ticket, and against the cap), and once past the cap whatever the app answers is replaced
+   by the 413.
 
 Everything the door answers itself goes out through `service.errors.send_error`.
 """
@@ -191,6 +192,9 @@ class Door:
         arrived = time.monotonic()
         declared = content_length(scope)
         refined = asks_refinement(scope, self.admission.default_refine)
+        if declared > self.max_request_bytes:  # a 4xx whatever the load: before admission
+            await reply.error(self._too_large())
+            return
         try:
             await admit(self.admission, declared, arrived, refined)
         except ServiceError as refusal:  # the body is never read
@@ -236,14 +240,15 @@ class Door:
         finally:
             watcher.cancel()
 
-    async def _capped(self, scope: Scope, body: Body, reply: Reply) -> None:
-        """The app behind the body cap: 413 for a body declared or counted over it."""
-        too_large = ServiceError(
+    def _too_large(self) -> ServiceError:
+        return ServiceError(
             413, "request_too_large", f"the request body is over {self.max_request_bytes} "
             "bytes (UHMR_MAX_REQUEST_BYTES)", headers={"Connection": "close"})
-        if content_length(scope) > self.max_request_bytes:
-            await reply.error(too_large)
-            return
+
+    async def _capped(self, scope: Scope, body: Body, reply: Reply) -> None:
+        """The app behind the body cap: 413 once the body counted passes it (a declared
+        length over it was refused before admission)."""
+        too_large = self._too_large()
 
         async def send(message: Message) -> None:
             if not body.exceeded:
