@@ -73,10 +73,12 @@ class RequestContext:
 
 @dataclass(frozen=True)
 class Received:
-    """Step 2's output: the request's files and boxes, checked against the limits."""
+    """Step 2's output: the request's files and boxes, checked against the limits, and the
+    stages it will run."""
 
     files: list[bytes]
     boxes: list[Any] | None  # one entry per file: [x1, y1, x2, y2] in pixels, or None
+    path: Path
 
 
 async def run(state: ServiceState, context: RequestContext, images: Sequence[UploadFile],
@@ -154,10 +156,11 @@ async def receive(settings: Settings, predictor: "Predictor", ticket: Ticket,
                            f"got {len(images)} images; the limit is {settings.max_views}",
                            "images")
     boxes = parse_boxes(options.boxes, len(images), settings.max_boxes_bytes)
-    await ticket.plan(request_path(predictor, boxes, options, refine), len(images))
+    path = request_path(predictor, boxes, options, refine)
+    await ticket.plan(path, len(images))
     files = [await read_file(upload, i, settings.max_file_bytes)
              for i, upload in enumerate(images)]
-    return Received(files, boxes)
+    return Received(files, boxes, path)
 
 
 def request_path(predictor: "Predictor", boxes: Sequence[Any] | None, options: Options,
@@ -227,8 +230,7 @@ def prepare(predictor: "Predictor", settings: Settings, check: Callable[[Stage],
     """
     from model.inference import InferenceError
 
-    detects = runs_detection(predictor, received.boxes, with_keypoints, refine)
-    clock = StageClock(None if detects else {"detection": "decoding"})
+    clock = StageClock(None if received.path.detection else {"detection": "decoding"})
 
     def before_view(stage: str) -> None:  # the Predictor names the stage: decoding, detection
         if check is not None:

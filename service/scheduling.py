@@ -76,11 +76,6 @@ class DeadlinePool:
         drops it (a started task runs to its end)."""
         return await asyncio.wrap_future(self.submit(fn, *args, deadline=deadline))
 
-    def waiting(self) -> int:
-        """Tasks queued and not yet started."""
-        with self._ready:
-            return len(self._heap)
-
     def _work(self) -> None:
         lower_priority()
         while True:

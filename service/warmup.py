@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 from service.answer import Mesh, Options, encode_measured
 from service.batching import BatchInfo
 from service.forecast import PER_REQUEST, Path, Spent, Work, add
-from service.pipeline import Received, forward, prepare
+from service.pipeline import Received, forward, prepare, runs_detection
 from service.state import ServiceState
 
 if TYPE_CHECKING:
@@ -42,7 +42,9 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
         ([_BOX] * len(files), False, "none"), (None, refine, "glb")]
     seeded: Work = {}
     for boxes, refined, mesh in paths:
-        spent = _measure(state, predictor, Received(files, boxes), refined, mesh)
+        path = Path(detection=runs_detection(predictor, boxes, False, refined),
+                    refinement=refined, mesh=mesh != "none")
+        spent = _measure(state, predictor, Received(files, boxes, path), refined, mesh)
         for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
             state.admission.seed(stage, cpu_s, units, wall_s)
