@@ -22,6 +22,13 @@ def _admission(**kw: float) -> Admission:
                      **args)  # type: ignore[arg-type]
 
 
+def _seed(a: Admission, **per_view: float) -> None:
+    """Seed the stages' CPU seconds a view (a request for respond); forward and respond cost
+    nothing unless given."""
+    for stage, cpu_s in ({"forward": 0.0, "respond": 0.0} | per_view).items():
+        a.seed(stage, cpu_s, 1)  # type: ignore[arg-type]  # test keywords name CostStages
+
+
 def test_limits_and_release() -> None:
     async def main() -> None:
         a = _admission()
@@ -83,11 +90,7 @@ def test_the_door_queues_in_order_and_refuses_beyond_the_waiting_room() -> None:
 def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
     async def main() -> None:
         a = _admission(max_views=100, max_requests=10)
-        a.seed("decoding", 0.01, 1)  # CPU seconds a view
-        a.seed("detection", 0.09, 1)
-        a.seed("forward", 0.02, 1)
-        a.seed("refinement", 0.04, 1)
-        a.seed("respond", 0.0, 1)
+        _seed(a, decoding=0.01, detection=0.09, forward=0.02, refinement=0.04)  # CPU s a view
         # the default path: 0.16 CPU s a view on 2 cores = 0.08 s a view; the boxes path 0.015
         with a.admit(0, time.monotonic()) as t1:
             await t1.plan(DEFAULT, 8)  # 0.64 s: nothing ahead, admitted
@@ -110,9 +113,7 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
 def test_only_work_with_earlier_deadlines_counts_ahead() -> None:
     async def main() -> None:
         a = _admission(max_views=100, max_requests=10, timeout_s=1.0)
-        a.seed("decoding", 0.1, 1)
-        a.seed("forward", 0.0, 1)
-        a.seed("respond", 0.0, 1)
+        _seed(a, decoding=0.1)
         now = time.monotonic()
         with a.admit(0, now) as first, a.admit(0, now + 0.5) as later:
             await later.plan(BOXES, 10)  # 0.5 s, nothing ahead of it
@@ -125,9 +126,7 @@ def test_only_work_with_earlier_deadlines_counts_ahead() -> None:
 def test_the_retry_after_is_when_the_work_ahead_has_drained() -> None:
     async def main() -> None:
         a = _admission(max_views=1000, max_requests=10, timeout_s=1.0)
-        a.seed("decoding", 0.2, 1)  # 0.1 s a view on 2 cores
-        a.seed("forward", 0.0, 1)
-        a.seed("respond", 0.0, 1)
+        _seed(a, decoding=0.2)  # 0.1 s a view on 2 cores
         with a.admit(0, time.monotonic()) as t1, a.admit(0, time.monotonic()) as t2:
             await t1.plan(BOXES, 50)  # 5 s of work
             with pytest.raises(ServiceError) as refused:
@@ -141,9 +140,7 @@ def test_the_retry_after_is_when_the_work_ahead_has_drained() -> None:
 def test_the_door_refuses_by_a_typical_plan_before_the_body_is_read() -> None:
     async def main() -> None:
         a = _admission(max_views=1000, max_requests=10, timeout_s=1.0)
-        a.seed("decoding", 0.2, 1)
-        a.seed("forward", 0.0, 1)
-        a.seed("respond", 0.0, 1)
+        _seed(a, decoding=0.2)
         await a.wait_for_room(0, time.monotonic())  # no plan seen yet: nothing to forecast
         with a.admit(0, time.monotonic()) as t1:
             await t1.plan(BOXES, 5)  # a typical request: 0.5 s
