@@ -17,9 +17,11 @@ import argparse
 import logging
 import sys
 import time
+import types
 from pathlib import Path
 
 import torch
+from torch import nn
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -27,6 +29,15 @@ sys.path.insert(0, str(ROOT))
 from model.training import builders  # noqa: E402
 from model.training.experiment import load_experiment  # noqa: E402
 from model.training.trainer import Trainer  # noqa: E402
+
+
+def train_with_frozen_bn(module: nn.Module, mode: bool = True) -> nn.Module:
+    """`nn.Module.train` that leaves every BatchNorm layer in eval mode."""
+    nn.Module.train(module, mode)
+    for m in module.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.eval()
+    return module
 
 
 def main() -> None:
@@ -37,15 +48,21 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--lr", type=float, default=2e-4)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--warmup", type=int, default=50)
+    parser.add_argument("--freeze-bn", action="store_true",
+                        help="keep the BatchNorm layers' running statistics (eval mode): the "
+                             "close-ups' grey padding does not shift them for whole bodies")
     parser.add_argument("--resume", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     config = load_experiment(ROOT / "configs" / "demo.yaml", [
         f"train.train_data={args.data}", "train.val_data=", f"train.lr={args.lr}",
-        "train.warmup_steps=50", f"train.max_steps={args.steps}", "train.checkpoint_every=100",
-        "train.log_every=50"])
+        f"train.warmup_steps={args.warmup}", f"train.max_steps={args.steps}",
+        "train.checkpoint_every=100", "train.log_every=50"])
     model, _ = builders.load_model(ROOT / "model" / "assets" / "uhmr_demo.safetensors")
     train_set = builders.open_dataset(config.train.train_data, config.model.image_size)
+    if args.freeze_bn:
+        model.train = types.MethodType(train_with_frozen_bn, model)  # type: ignore[method-assign]
     trainer = Trainer(config, args.out, train_set, None, model=model, resume=args.resume,
                       progress=False)
     started = time.perf_counter()

@@ -17,6 +17,8 @@ estimated betas in the rest pose) against the same sample's estimate on the whol
 against the truth; how often a view is flagged ``truncated`` where the body is cut (a joint
 outside the image) and where it is not; and how many people the detector reported.
 
+``--no-complete-legs`` starts the fit from the network's legs where no keypoint sees them
+(what the Predictor did before; now: the prior's mean legs, `KeypointStage.complete_legs`).
 ``--crop clipped`` crops the clipped person box instead (what the Predictor did before), and
 ``--fill`` pads the crop beyond the image with another grey level (0: black, as before) than
 the Predictor's `model.data.crop.PAD_VALUE`: inference-side levers.
@@ -51,6 +53,9 @@ from model.inference import predictor as predictor_module  # noqa: E402
 
 logger = logging.getLogger("bench.truncation")
 ESTIMATES = ("network", "refined")
+# what --save keeps per view instance: the estimates (axis-angle) and the truth
+SAVED = [f"{e}_{k}" for e in ESTIMATES for k in ("betas", "pose_aa", "orient_aa")] + [
+    "request", "joints3d", "gt_global_orient", "gt_betas", "gt_body_pose"]
 PARTS = {"legs": [1, 2, 3, 4, 5, 6], "trunk, head": [0, 7, 8, 9, 10],
          "arms": [11, 12, 13, 14, 15, 16]}  # H36M-17 indices
 
@@ -88,6 +93,7 @@ def run_set(predictor: Predictor, path: str, views: list[int], seed: int,
         rows: dict[str, Any] = {f"{e}_{k}": [] for e in ESTIMATES for k in ("err", "height")}
         rows |= {"vis": [], "gt_height": [], "truncated": [], "cut": [], "people": [],
                  "reason": []}
+        saved: dict[str, list[np.ndarray]] = {k: [] for k in SAVED}
         for plan in eval_plans(counts, n, seed):
             stored = reader.load(plan.index, list(plan.views), full_images=True)
             rec = predictor.run([predictor.prepare(stored.full_images, refine=True)])[0]
@@ -111,8 +117,18 @@ def run_set(predictor: Predictor, path: str, views: list[int], seed: int,
             rows["cut"] += [bool((vis[j] < 0.5).any()) for j in range(n)]
             rows["people"] += [v.people_detected for v in rec.views]
             rows["reason"] += [v.reason for v in rec.refinement.views]
+            for name, (betas, pose, orient) in estimates.items():
+                saved[f"{name}_betas"].append(np.repeat(np.asarray(betas)[None], n, axis=0))
+                saved[f"{name}_pose_aa"].append(np.repeat(np.asarray(pose)[None], n, axis=0))
+                saved[f"{name}_orient_aa"].append(np.asarray(orient).reshape(n, 3))
+            saved["request"].append(np.full(n, plan.index))
+            saved["joints3d"].append(stored.arrays["joints3d"])
+            saved["gt_global_orient"].append(stored.arrays["global_orient"])
+            for k in ("betas", "body_pose"):
+                saved[f"gt_{k}"].append(np.repeat(stored.arrays[k][None], n, axis=0))
         results[n] = {k: torch.cat(v) if isinstance(v[0], torch.Tensor) else np.asarray(v)
                       for k, v in rows.items()}
+        results[n]["saved"] = {k: np.concatenate(v) for k, v in saved.items()}
         logger.info("%s, %d views: %d samples", path, n, len(results[n]["gt_height"]))
     return results
 
@@ -138,7 +154,8 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
         f"--views {' '.join(map(str, args.views))} --crop {args.crop}"
         f"{'' if args.fill is None else f' --fill {args.fill}'}"
         f"{'' if args.max_samples is None else f' --max-samples {args.max_samples}'}"
-        f"{'' if args.checkpoint is None else f' --checkpoint {args.checkpoint}'} "
+        f"{'' if args.checkpoint is None else f' --checkpoint {args.checkpoint}'}"
+        f"{' --no-complete-legs' if args.no_complete_legs else ''} "
         f"--out {args.out}`",
         "",
         f"{network} through the service's default path on the full images (BlazePose, no "
@@ -185,6 +202,20 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
     return "\n".join(lines) + "\n"
 
 
+def save(path: Path, sets: dict[str, dict[int, dict[str, Any]]]) -> None:
+    """Write every set's per-view estimates, truth, errors and visibility to `path` (.npz):
+    keys ``{set}_{views}_{name}``."""
+    arrays: dict[str, np.ndarray] = {}
+    for name, results in sets.items():
+        for n, res in results.items():
+            prefix = f"{name}_{n}_"
+            arrays |= {prefix + k: v for k, v in res["saved"].items()}
+            arrays |= {prefix + k: np.asarray(res[k]) for k in (
+                "network_err", "refined_err", "vis")}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+
+
 def levers(crop: str, fill: int | None) -> None:
     """Swap the Predictor's crop box or padding for this process (inference-side levers)."""
     if crop == "clipped":
@@ -214,18 +245,28 @@ def main() -> None:
                              "Predictor's) or the box clipped to the image")
     parser.add_argument("--fill", type=int, default=None,
                         help="grey level beyond the image (default: the Predictor's PAD_VALUE)")
+    parser.add_argument("--no-complete-legs", action="store_true",
+                        help="start the fit from the network's legs where no keypoint sees them "
+                             "(before the prior's mean legs)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--save", type=Path, default=None,
+                        help="also write the per-view estimates and errors here (.npz), for "
+                             "bench/truncation_bounds.py")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     levers(args.crop, args.fill)
     args.load = os.getloadavg()
     started = time.perf_counter()
     predictor = Predictor.from_spec(ModelSpec(checkpoint=args.checkpoint, detector="blazepose"))
+    if args.no_complete_legs and predictor.refiner is not None:
+        predictor.refiner.complete_legs = False
     seed = EvalConfig().seed
     whole = run_set(predictor, args.whole, args.views, seed, args.max_samples)
     cut = run_set(predictor, args.cut, args.views, seed, args.max_samples)
     text = report(cut, whole, args, time.perf_counter() - started)
+    if args.save is not None:
+        save(args.save, {"cut": cut, "whole": whole})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     logger.info("wrote %s\n%s", args.out, text)
