@@ -42,6 +42,9 @@ _SIDE_GROUPS = (("shoulder", "elbow", "wrist", "pinky", "index", "thumb"),
                 ("eye_inner", "eye", "eye_outer", "ear"))
 
 
+_BELOW_KNEE = ("ankle", "heel", "foot_index")  # BlazePose points an ankle's rotation moves
+
+
 def detector_refine_config() -> RefineConfig:
     """The fit's settings for BlazePose's keypoints (measured in `bench/results/refinement.md`,
     "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
@@ -90,8 +93,8 @@ class KeypointStage:
     """
 
     def __init__(self, body: SMPL, iterations: int | None = None,
-                 config: RefineConfig | None = None) -> None:
-        from model.keypoints.joint_map import JointMapError, load_joint_map
+                 config: RefineConfig | None = None, complete_legs: bool = True) -> None:
+        from model.keypoints.joint_map import BLAZEPOSE_NAMES, JointMapError, load_joint_map
         from model.refine import KeypointRefiner
 
         num_vertices = int(body.v_template.shape[0])
@@ -106,6 +109,12 @@ class KeypointStage:
             regressor = j_regressor[jm.smpl_joints[named]]
             weights = jm.weights[named]
         self.indices = torch.tensor(indices, dtype=torch.long)
+        names = [BLAZEPOSE_NAMES[int(p)] for p in indices]
+        # the rows of each side's knee and of its ankle and foot, for `complete_legs`
+        self._leg_rows = {part: [[r for r, n in enumerate(names) if n in (
+            f"{side}_{p}" for p in points)] for side in ("left", "right")]
+            for part, points in (("knee", ("knee",)), ("ankle", _BELOW_KNEE))}
+        self.complete_legs = complete_legs
         sides = side_groups(indices)
         config = config or detector_refine_config()
         if iterations is not None:
@@ -129,12 +138,42 @@ class KeypointStage:
                 confidence[i, j] = torch.from_numpy(seen.visibility[idx] * seen.presence[idx])
         return points, confidence
 
+    def unseen_legs_completed(self, body_pose: torch.Tensor, points: torch.Tensor,
+                              confidence: torch.Tensor, image_size: torch.Tensor,
+                              view_mask: torch.Tensor) -> torch.Tensor:
+        """The fit's start (B, 23, 3, 3) with each leg below the frame at the prior's mean
+        (`model.refine.priors.complete_unseen_legs`): where no view's confident keypoint sees
+        a knee (or an ankle, heel or toe) and some view puts it outside the image, the hip
+        (the knee down) takes the mean. The network's legs below a close-up's frame are worse
+        than the mean; a leg hidden inside the image keeps the network's
+        (bench/results/truncation.md).
+
+        Args:
+            body_pose: (B, 23, 3, 3) the network's.
+            points, confidence: `targets` (B, V, K, 2) full-image pixels, (B, V, K).
+            image_size: (B, V, 2) width, height; view_mask: (B, V) bool real views.
+        """
+        from model.refine.priors import complete_unseen_legs
+
+        real = view_mask[..., None]
+        confident = (confidence >= self.refiner.config.min_confidence) & real
+        size = image_size.to(points)[..., None, :]
+        outside = ((points < 0) | (points > size)).any(dim=-1) & real  # (B, V, K)
+        none = torch.zeros(len(points), dtype=torch.bool)
+        unseen = {part: torch.stack([
+            ~confident[..., r].flatten(1).any(dim=1) & outside[..., r].flatten(1).any(dim=1)
+            if r else none for r in rows], dim=1) for part, rows in self._leg_rows.items()}
+        return complete_unseen_legs(body_pose, unseen["knee"], unseen["ankle"])
+
     def refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,
                body_pose: torch.Tensor, global_orient: torch.Tensor, full_t: torch.Tensor,
                focal: torch.Tensor, image_size: torch.Tensor, box_size: torch.Tensor,
                view_mask: torch.Tensor) -> tuple[Refinement, list[RefinementReport]]:
         """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
         points, confidence = self.targets(requests, int(view_mask.shape[1]))
+        if self.complete_legs:
+            body_pose = self.unseen_legs_completed(body_pose, points, confidence, image_size,
+                                                   view_mask)
         out = self.refiner.refine(
             betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,
             points.to(betas), confidence.to(betas), box_size)

@@ -20,6 +20,7 @@ import math
 import torch
 
 from model.body.joints import SMPL_JOINT_NAMES
+from model.geometry.rotation import axis_angle_to_matrix
 
 _SLACK_DEG = 10.0  # room beyond the anatomical ranges: the network and the fit are not exact
 
@@ -107,3 +108,49 @@ def joint_limit_jacobian(body_pose: torch.Tensor, pose_jacobian: torch.Tensor,
     trace = body_pose.diagonal(dim1=-2, dim2=-1).sum(dim=-1)[..., None, None]
     d_vee = 0.5 * (trace * torch.eye(3, dtype=a.dtype) - body_pose.transpose(-1, -2))
     return outside * (d_vee @ pose_jacobian)
+
+
+# The legs' local rotations (axis-angle, radians) where no keypoint sees them: the chordal mean
+# of 20000 draws of the renders' pose prior (`bench/truncation_bounds.py --legs-only`), for
+# SMPL's body_pose rows (joint - 1) of the hips, knees, ankles and feet. On close-ups the
+# network's legs below the frame are further from the truth than these
+# (bench/results/truncation.md, "Legs below the frame").
+MEAN_LEGS_AA: dict[int, tuple[float, float, float]] = {
+    0: (-0.333, -0.001, 0.068),  # left_hip: the thigh 19 degrees forwards
+    1: (-0.331, 0.0, -0.067),  # right_hip
+    3: (0.650, 0.0, 0.0),  # left_knee: bent 37 degrees
+    4: (0.654, 0.0, 0.0),  # right_knee
+    6: (0.038, 0.0, -0.002),  # left_ankle
+    7: (0.039, 0.0, 0.002),  # right_ankle
+    9: (-0.006, 0.0, 0.0),  # left_foot
+    10: (-0.009, 0.0, 0.0),  # right_foot
+}
+_HIP_ROWS = (0, 1)  # left, right
+_BELOW_KNEE_ROWS = ((3, 6, 9), (4, 7, 10))  # a side's knee, ankle and foot
+
+
+def complete_unseen_legs(body_pose: torch.Tensor, knee_unseen: torch.Tensor,
+                         ankle_unseen: torch.Tensor) -> torch.Tensor:
+    """The body pose with its unobserved legs at the prior's mean (`MEAN_LEGS_AA`).
+
+    Args:
+        body_pose: (B, 23, 3, 3) local rotations (not changed).
+        knee_unseen: (B, 2) bool, left and right: no view sees the knee; that side's hip
+            takes the mean (the hip's rotation places the knee).
+        ankle_unseen: (B, 2) bool: no view sees the ankle (nor the foot); that side's knee,
+            ankle and foot take the mean.
+
+    Returns:
+        A new (B, 23, 3, 3).
+    """
+    out = body_pose.clone()
+    rows = list(MEAN_LEGS_AA)
+    mean = axis_angle_to_matrix(torch.tensor([MEAN_LEGS_AA[r] for r in rows],
+                                             dtype=body_pose.dtype, device=body_pose.device))
+    means = dict(zip(rows, mean, strict=True))
+    for side in (0, 1):
+        for unseen, side_rows in ((knee_unseen, (_HIP_ROWS[side],)),
+                                  (ankle_unseen, _BELOW_KNEE_ROWS[side])):
+            for r in side_rows:
+                out[:, r] = torch.where(unseen[:, side, None, None], means[r], out[:, r])
+    return out

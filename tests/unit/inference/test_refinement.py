@@ -81,3 +81,43 @@ def test_the_tiny_body_falls_back_to_its_joint_regressor(predictor: Predictor) -
     stage = predictor.refiner
     assert stage is not None
     assert stage.refiner.num_points == len(stage.indices) == 14  # the points that name a joint
+
+
+def test_legs_below_the_frame_start_from_the_priors_mean(predictor: Predictor) -> None:
+    from model.geometry.rotation import axis_angle_to_matrix
+    from model.keypoints.joint_map import BLAZEPOSE_NAMES
+    from model.refine.priors import MEAN_LEGS_AA
+
+    stage = predictor.refiner
+    assert stage is not None and stage.complete_legs
+    names = [BLAZEPOSE_NAMES[int(p)] for p in stage.indices]
+    row = {n: names.index(n) for n in ("left_knee", "right_ankle")}
+    below = [names.index(n) for n in ("right_ankle", "right_heel", "right_foot_index")
+             if n in names]
+    torch.manual_seed(0)
+    pose = axis_angle_to_matrix(0.5 * torch.randn(2, 23, 3, dtype=torch.float64))
+    points = torch.full((2, 3, len(names), 2), 100.0, dtype=torch.float64)
+    confidence = torch.ones(2, 3, len(names), dtype=torch.float64)
+    image_size = torch.full((2, 3, 2), 200.0, dtype=torch.float64)
+    mask = torch.ones(2, 3, dtype=torch.bool)
+    # request 0: no view sees the left knee confidently and view 0 puts it below the frame;
+    # the right ankle, heel and toe are below the frame in view 1, unseen in view 0 and seen
+    # only in a padded view
+    confidence[0, :, row["left_knee"]] = 0.1
+    points[0, 0, row["left_knee"], 1] = 300.0
+    confidence[0, :2, below] = 0.0
+    points[0, 1, below, 1] = 250.0
+    mask[0, 2] = False
+    # request 1: view 0 sees the left knee, the others put it below the frame; no view sees
+    # the right ankle, heel or toe, but all are inside the image (hidden, not cut)
+    confidence[1, 1:, row["left_knee"]] = 0.0
+    points[1, 1:, row["left_knee"], 1] = 300.0
+    confidence[1, :, below] = 0.0
+    out = stage.unseen_legs_completed(pose, points, confidence, image_size, mask)
+    mean = {r: axis_angle_to_matrix(torch.tensor(aa, dtype=torch.float64))
+            for r, aa in MEAN_LEGS_AA.items()}
+    changed = {0: 0, 4: 0, 7: 0, 10: 0}  # body_pose row -> request: left hip, right knee down
+    for b in range(2):
+        for r in range(23):
+            expected = mean[r] if changed.get(r) == b else pose[b, r]
+            torch.testing.assert_close(out[b, r], expected, msg=f"request {b}, row {r}")
