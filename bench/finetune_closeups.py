@@ -21,6 +21,8 @@ import types
 from pathlib import Path
 
 import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
 from torch import nn
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +42,23 @@ def train_with_frozen_bn(module: nn.Module, mode: bool = True) -> nn.Module:
     return module
 
 
+def blend(out: Path, alpha: float) -> Path:
+    """Interpolate the demo network and the fine-tuned one in weight space (float32)."""
+    demo_path = ROOT / "model" / "assets" / "uhmr_demo.safetensors"
+    with safe_open(str(out / "final.safetensors"), "pt") as tuned:
+        metadata = dict(tuned.metadata())
+        weights = {k: tuned.get_tensor(k) for k in tuned.keys()}  # noqa: SIM118
+    with safe_open(str(demo_path), "pt") as demo:
+        for k, w in weights.items():
+            base = demo.get_tensor(k).to(w.dtype)
+            weights[k] = torch.lerp(base, w, alpha) if w.is_floating_point() else w
+    metadata["blend"] = f"(1 - {alpha}) x the demo network + {alpha} x this fine-tune"
+    path = out / f"blend_{alpha:g}.safetensors"
+    save_file(weights, str(path), metadata=metadata)
+    logging.info("wrote %s", path)
+    return path
+
+
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -53,7 +72,13 @@ def main() -> None:
                         help="keep the BatchNorm layers' running statistics (eval mode): the "
                              "close-ups' grey padding does not shift them for whole bodies")
     parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--blend", type=float, default=None,
+                        help="no training: write OUT/blend_<a>.safetensors, the weights "
+                             "(1 - a) x the demo network's + a x OUT/final.safetensors'")
     args = parser.parse_args()
+    if args.blend is not None:
+        blend(args.out, args.blend)
+        return
     torch.set_num_threads(args.threads)
     config = load_experiment(ROOT / "configs" / "demo.yaml", [
         f"train.train_data={args.data}", "train.val_data=", f"train.lr={args.lr}",
