@@ -7,7 +7,9 @@ for another body, such as a user's SMPL file, the points that name a joint use t
 the body's own ``J_regressor``), with confidence = visibility x presence (which decides the
 confident points) and the joint map's per-point weight (how precisely BlazePose places the
 point, which weighs them),
-and runs `model.refine.KeypointRefiner` on the requests that asked for it (`refine`, the
+starts the legs below the frame that no confident keypoint sees from the pose prior's mean
+(`KeypointStage.unseen_legs_completed`), and runs `model.refine.KeypointRefiner` on the
+requests that asked for it (`refine`, the
 refine step of `Predictor.run` and of `uhmr eval --refine detector`). The fit runs through the
 full-image camera of `CropFrames.fit_focal`; its cameras are turned back into each view's
 weak-perspective crop camera (`CropFrames.to_crop`), so the read-out of the Predictor serves

@@ -1,4 +1,5 @@
-"""Plausibility priors of the refinement: soft joint limits on SMPL's local rotations.
+"""Plausibility priors of the refinement: soft joint limits on SMPL's local rotations, and the
+mean legs a fit starts from where no keypoint sees them (`complete_unseen_legs`).
 
 The limits follow the synthetic pose prior's anatomy (`model.data.anatomy.PARAM_LIMITS`, the
 same joint axes: SMPL's T-pose frames, x to the body's left, y up, z forwards), written as
