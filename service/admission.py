@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from service.errors import ServiceError
-from service.forecast import CostStage, Forecast, Path, Throughput, Work, add, total
+from service.forecast import CostStage, Forecast, Path, Work, add, total
 from service.metrics import Metrics
 from service.stages import Stage
 
@@ -78,6 +78,8 @@ class Ticket:
     refined: bool = False  # what the door saw in its query: it asks to be refined
     left: Work | None = None  # planned CPU seconds of the stages not yet done; None: unplanned
     planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
+    planned_at: float = 0.0  # time.monotonic() of the plan
+    ideal_s: float = 0.0  # the forecast's ideal seconds for it then (with the work ahead)
 
     def remaining(self) -> float:
         return self.deadline - time.monotonic()
@@ -130,8 +132,6 @@ class Admission:
         self.views = 0
         self.bytes = 0
         self.costs = self.forecast.costs
-        self.throughput = Throughput()
-        self._done_cpu_s = 0.0  # stage CPU seconds done since start
         self._tickets: list[Ticket] = []  # admitted, in deadline order
         # moving averages of the planned requests' work, and per declared byte, for refined
         # and unrefined requests apart (the door knows that much from the query)
@@ -159,9 +159,10 @@ class Admission:
             self.metrics.forecast_error.labels(stage=stage).observe(cpu_s / planned)
         if ticket.left is not None:
             ticket.left.pop(stage, None)
+            if not ticket.left:  # its last stage: the forecast's calibration learns
+                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s)
         self.costs.observe(stage, cpu_s, units, wall_s)
-        self._done_cpu_s += cpu_s
-        self.throughput.sample(self.forecast, self._done_cpu_s, self._backlog())
+        self._backlog()
         self._show_costs()
 
     def _backlog(self) -> float:
@@ -174,8 +175,9 @@ class Admission:
     def _show_costs(self) -> None:
         for stage, value in self.costs.per_unit.items():
             self.metrics.stage_cost.labels(stage=stage).set(value)
-        if self.forecast.rate is not None:
-            self.metrics.throughput.set(self.forecast.rate)
+        for stage, value in self.costs.wall_per_cpu.items():
+            self.metrics.stage_wall.labels(stage=stage).set(value)
+        self.metrics.calibration.set(self.forecast.calibration)
 
     def _ahead(self, before: float) -> tuple[Work, bool]:
         """The work not yet done of the admitted requests with deadlines before `before`, and
@@ -361,7 +363,8 @@ class Admission:
         while True:
             ahead, any_ahead = self._ahead(ticket.deadline)
             remaining = ticket.remaining()
-            forecast = max(self.forecast.seconds(add(ahead, own)), self.forecast.serial(own))
+            ideal = max(self.forecast.ideal(add(ahead, own)), self.forecast.serial(own))
+            forecast = self.forecast.calibration * ideal
             if any_ahead and forecast > HEADROOM * remaining:
                 raise self._refusal(forecast, remaining, path.label)
             if self.views == 0 or self.views + views <= self.max_views:
@@ -372,6 +375,7 @@ class Admission:
         self.views += views
         ticket.views += views
         ticket.left, ticket.planned = dict(own), dict(own)
+        ticket.planned_at, ticket.ideal_s = time.monotonic(), ideal
         self.learn(own, ticket.declared_bytes, ticket.refined)
         self._backlog()
         self._update()

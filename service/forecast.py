@@ -10,18 +10,21 @@ moving average of the CPU seconds it took per view, or per request for the answe
 the warm-up (`service.warmup`), so the forecast knows the default path's 75 ms a view of
 detection and refinement from the first request on.
 
-Seconds are CPU seconds, read from the thread's own clock (`time.thread_time`): contention
-does not inflate them, so costs measured in a quiet warm-up and under a burst agree, and the
-forecast divides them by the parallelism that runs them (`Forecast.seconds`):
+Seconds are CPU seconds, read from the thread's own clock (`time.thread_time`; the forward
+pass's times its intra-op threads): contention does not inflate them, so costs measured in a
+quiet warm-up and under a burst agree. `Forecast.seconds` turns them into wall seconds with
+the parallelism that runs them:
 
-- all the work ahead over the CPU seconds the service gets done per second (the CPU bound:
-  the cores the process may use, or fewer where `Throughput` measured fewer under load: the
-  machine shared with other processes, the event loop's own work),
-- the prepare pool's stages over its threads (each one core),
-- the inference thread's stages over the cores each uses (one worker, run serially).
+- all the work ahead over the cores the process may use;
+- the prepare pool's stages over its threads (each one core at most);
+- the inference thread's stages, run serially (the forward pass over its intra-op cores);
 
-The largest of the three is the forecast; admission compares it with the request's remaining
-time (`service.admission`).
+the largest of the three, times the forecast's calibration (`Forecast.calibration`): a moving
+average of each planned request's time from its plan to its last stage over the ideal seconds
+forecast for it then (`service.admission`), seeded by the warm-up's loaded run. It holds what
+the ideal bounds leave out, whatever its cause: the event loop receiving and parsing bodies,
+the batcher's wait, the GIL, a client or another process on the same cores.
+Admission compares the forecast with the request's remaining time (`service.admission`).
 """
 
 import os
@@ -34,7 +37,8 @@ CostStage = Literal["decoding", "detection", "forward", "refinement", "mesh", "r
 COST_STAGES: tuple[CostStage, ...] = get_args(CostStage)
 PER_REQUEST: frozenset[CostStage] = frozenset({"mesh", "respond"})  # cost per request, not view
 PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh", "respond"})
-SMOOTHING = 0.2  # weight of a new measurement in a stage's moving average
+SMOOTHING = 0.2  # weight of a new measurement in a moving average
+MAX_CALIBRATION = 8.0  # the calibration stays within [1/8, 8]
 
 Work = dict[CostStage, float]  # CPU seconds by stage
 Spent = dict[CostStage, tuple[float, float]]  # measured (CPU seconds, wall seconds) by stage
@@ -74,8 +78,9 @@ def usable_cores() -> int:
 @dataclass
 class Costs:
     """Each stage's moving averages: CPU seconds per view (per request for `PER_REQUEST`), and
-    the wall seconds its thread took per CPU second (`wall_per_cpu`: 1 alone on a core, more
-    when the thread waits for a core or the GIL, less for the forward pass's several cores)."""
+    the wall seconds its thread took per CPU second (`wall_per_cpu`, shown in /metrics: 1 alone
+    on a core, more when the thread waits for a core or the GIL, less for the forward pass's
+    several cores; the forecast's bounds do not use it, see the module doc)."""
 
     per_unit: dict[CostStage, float] = field(default_factory=dict)
     wall_per_cpu: dict[CostStage, float] = field(default_factory=dict)
@@ -109,57 +114,38 @@ class Forecast:
     cores: int
     prepare_threads: int
     forward_cores: int = 1
-    rate: float | None = None  # CPU seconds of stage work done per second, measured under load
-    costs: Costs = field(default_factory=Costs)  # the stages' wall seconds per CPU second
+    calibration: float = 1.0  # wall seconds per ideal second while busy (`Calibration`)
+    costs: Costs = field(default_factory=Costs)
 
     def _wall(self, stage: CostStage, cpu_s: float) -> float:
-        """A stage's CPU seconds as its thread's wall seconds (as measured; until then: one
-        core, or the forward pass's cores)."""
-        default = 1.0 / self.forward_cores if stage == "forward" else 1.0
-        return cpu_s * self.costs.wall_per_cpu.get(stage, default)
+        """A stage's CPU seconds as its thread's wall seconds with its cores to itself."""
+        return cpu_s / self.forward_cores if stage == "forward" else cpu_s
+
+    def ideal(self, work: Mapping[CostStage, float]) -> float:
+        """Seconds for `work` on an ideal machine: the largest of the CPU bound and the two
+        pools' (see the module doc)."""
+        total = sum(work.values())
+        prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
+        inference = sum(self._wall(s, v) for s, v in work.items() if s not in PREPARE_STAGES)
+        return max(total / self.cores, prepare / min(self.prepare_threads, self.cores),
+                   inference)
 
     def seconds(self, work: Mapping[CostStage, float]) -> float:
         """When `work` (CPU seconds by stage, the caller's own included) is done, run in
-        deadline order on this machine: the largest of the CPU bound and the two pools'."""
-        total = sum(work.values())
-        prepare = sum(self._wall(s, v) for s, v in work.items() if s in PREPARE_STAGES)
-        inference = sum(self._wall(s, v) for s, v in work.items() if s not in PREPARE_STAGES)
-        rate = self.cores if self.rate is None else min(self.rate, self.cores)
-        return max(total / rate, prepare / min(self.prepare_threads, self.cores), inference)
+        deadline order on this machine."""
+        return self.calibration * self.ideal(work)
 
     def serial(self, work: Mapping[CostStage, float]) -> float:
-        """How long one request's own `work` takes at the least: its stages run one after
-        another (its views are decoded and detected in one thread)."""
+        """How long one request's own `work` takes at the least, ideally: its stages run one
+        after another (its views are decoded and detected in one thread)."""
         return sum(self._wall(s, v) for s, v in work.items())
 
-
-@dataclass
-class Throughput:
-    """Measures `Forecast.rate`: the stage CPU seconds done per wall second, over windows of at
-    least `window_s` in which the service stayed busy (its planned backlog at least a window
-    long at the start and the end; an idle window says nothing about capacity).
-
-    Call `sample` whenever work is done, with the CPU seconds done in all and the backlog.
-    """
-
-    window_s: float = 0.5
-    _start: tuple[float, float] | None = None  # (time, CPU seconds done) at the window's start
-
-    def sample(self, forecast: Forecast, done_cpu_s: float, backlog_s: float) -> None:
-        now = time.monotonic()
-        if backlog_s < self.window_s:
-            self._start = None
-            return
-        if self._start is None:
-            self._start = (now, done_cpu_s)
-            return
-        t0, cpu0 = self._start
-        if now - t0 < self.window_s:
-            return
-        rate = (done_cpu_s - cpu0) / (now - t0)
-        old = forecast.rate
-        forecast.rate = rate if old is None else (1 - SMOOTHING) * old + SMOOTHING * rate
-        self._start = (now, done_cpu_s)
+    def calibrate(self, wall_s: float, ideal_s: float, weight: float = SMOOTHING) -> None:
+        """Something forecast at `ideal_s` ideal seconds took `wall_s`: learn the calibration
+        (a moving average, a new measurement at `weight`)."""
+        if ideal_s > 0:
+            ratio = min(MAX_CALIBRATION, max(1.0 / MAX_CALIBRATION, wall_s / ideal_s))
+            self.calibration = (1 - weight) * self.calibration + weight * ratio
 
 
 def _smooth(averages: dict[CostStage, float], stage: CostStage, value: float) -> None:

@@ -70,6 +70,9 @@ class Metrics:
         self.stage_cost = Gauge("uhmr_stage_cost_seconds", "the forecast's CPU seconds per "
                                 "view (per request for mesh and respond), by stage", ["stage"],
                                 registry=r)
+        self.stage_wall = Gauge("uhmr_stage_wall_per_cpu", "the wall seconds a stage's thread "
+                                "took per CPU second of it, by stage (the forecast's pool "
+                                "bounds)", ["stage"], registry=r)
         self.forecast_seconds = Counter("uhmr_forecast_seconds", "CPU seconds planned for the "
                                         "stages requests then ran, by stage", ["stage"],
                                         registry=r)
@@ -82,9 +85,9 @@ class Metrics:
                                          "first byte to its refusal (429, 504) sent at the "
                                          "door, its body unread", buckets=_LATENCY_BUCKETS,
                                          registry=r)
-        self.throughput = Gauge("uhmr_forecast_rate_cpu_seconds", "stage CPU seconds done per "
-                                "second while busy (the forecast's CPU bound; at most the "
-                                "cores)", registry=r)
+        self.calibration = Gauge("uhmr_forecast_calibration", "the wall seconds the service "
+                                 "took per second of the forecast's ideal bounds while busy",
+                                 registry=r)
         self.backlog = Gauge("uhmr_forecast_backlog_seconds", "the forecast seconds of the "
                              "planned work admitted and not yet done", registry=r)
         self.admissions = Counter("uhmr_admissions", "requests admitted or refused by the "

@@ -31,6 +31,7 @@ VIEW_FILES = tuple(FilePath(__file__).parent / "assets" / f"warmup_view{i}.jpg" 
 _BOX = [0.0, 0.0, 640.0, 480.0]  # the views' size: a given box that is the whole image
 _RUNS = 2  # preparations of the request per prepare thread while the seed measures
 _MAX_SEED_VIEWS = 16  # the seed's batch: UHMR_MAX_BATCH_VIEWS views, at most this many
+_MIN_SEED_S = 0.05  # a loaded run forecast shorter seeds no calibration
 
 
 def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
@@ -41,10 +42,18 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     paths: list[tuple[list[list[float]] | None, bool, Mesh]] = [
         ([_BOX] * len(files), False, "none"), (None, refine, "glb")]
     seeded: Work = {}
+    calibrated = 0
     for boxes, refined, mesh in paths:
         path = Path(detection=runs_detection(predictor, boxes, False, refined),
                     refinement=refined, mesh=mesh != "none")
-        spent = _measure(state, predictor, Received(files, boxes, path), refined, mesh)
+        spent, (loaded, wall_s) = _measure(state, predictor, Received(files, boxes, path),
+                                           refined, mesh)
+        # the loaded run's wall against its ideal: the calibration's seed (the paths' mean),
+        # where the run is long enough to say more than its threads' hand-overs
+        forecast = state.admission.forecast
+        if forecast.ideal(loaded) >= _MIN_SEED_S:
+            calibrated += 1
+            forecast.calibrate(wall_s, forecast.ideal(loaded), weight=1.0 / calibrated)
         for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
             state.admission.seed(stage, cpu_s, units, wall_s)
@@ -61,27 +70,35 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
 
 
 def _measure(state: ServiceState, predictor: "Predictor", received: Received, refine: bool,
-             mesh: Mesh) -> Spent:
+             mesh: Mesh) -> tuple[Spent, tuple[Work, float]]:
     """The mean CPU seconds by stage of one request, measured under load: the prepare pool's
     threads each prepare it `_RUNS` times while the inference thread runs a full batch of it
     as each is done (as a burst keeps them busy: on shared or hyper-threaded cores a stage
-    costs more CPU then than alone)."""
+    costs more CPU then than alone); and the loaded run's CPU seconds by stage and wall
+    seconds."""
     options = Options(boxes=None, mesh=mesh, refine=None, keypoints=False, accept=None)
     settings = state.settings
     prepared, _ = prepare(predictor, settings, None, received, False, refine)
     # a full batch, as under the load where the forecast decides (batched views cost less)
     copies = max(1, min(settings.max_batch_views, _MAX_SEED_VIEWS) // len(received.files))
+    start = time.monotonic()
     load = [state.prepare_pool.submit(prepare, predictor, settings, None, received, False,
                                       refine) for _ in range(_RUNS * state.prepare_pool.threads)]
     shares: list[Spent] = []
     for _ in as_completed(load):  # a batch for each request prepared: a pipeline's duty
         (reconstruction, share), *_ = forward(state, [prepared] * copies)
         shares.append(share)
+    wall_s = time.monotonic() - start
+    loaded: Work = {}
+    for f in load:
+        add(loaded, {s: c for s, (c, _) in f.result()[1].items()})
+    for share in shares:
+        add(loaded, {s: c for s, (c, _) in share.items()}, copies)
     spent = _mean([f.result()[1] for f in load]) | _mean(shares)
     _, _, encode_s = encode_measured(reconstruction, options, BatchInfo(0.0, 0.0, 1, 1), {},
                                      time.monotonic(), predictor.body)
     spent["mesh" if options.with_mesh else "respond"] = encode_s
-    return spent
+    return spent, (loaded, wall_s)
 
 
 def _mean(measured: list[Spent]) -> Spent:

@@ -256,7 +256,9 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
         counts = _counting(monkeypatch, state.predictor)
         real_locate = module.locate_person
 
-        block = bytes(8 << 20)  # about 15 ms of hashing a call: few GIL hand-overs
+        # about 30 ms of hashing a call, the GIL let go throughout (as LiteRT's invoke does):
+        # few hand-overs, so the in-process client's Python does not slow the stage's thread
+        block = bytes(16 << 20)
 
         def slow_locate(*args: Any, **kwargs: Any) -> Any:
             """CPU as a detector spends it, outside the GIL (hashlib lets it go)."""
@@ -272,6 +274,9 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
                            timeout=30)
             assert r.status_code == 200, r.text
         learned = state.admission.costs.per_unit["detection"]
+        # the wall seconds a request took per ideal second, served one at a time: on a shared
+        # machine its thread gets less than a core, which the forecast has learned
+        calibration = state.admission.forecast.calibration
         assert learned > 0.8 * burn_s
         decoded_before = counts["decoded"]
 
@@ -289,10 +294,10 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
         admitted = [i for i, c in enumerate(codes) if c != 429]
         first = next(i for i, c in enumerate(codes) if c == 429)  # the admitted first comers
         # what the forecast can admit: the deadline's share of the one thread at the cost
-        per_request = views * learned
+        per_request = views * learned * calibration
         assert set(codes) <= {200, 429, 504}, codes
-        # the client shares this process's GIL with the server, which the forecast's headroom
-        # covers but for the last admitted request at most; more 504s: the forecast erred
+        # the client shares this process's GIL with the server, which the calibration and the
+        # headroom cover but for the last admitted request at most; more 504s: it erred
         assert codes.count(504) <= 1 and codes[:first].count(504) == codes.count(504), codes
         assert first >= 0.5 * timeout / per_request, (codes, per_request)
         # in arrival order: the first comers, and at most a few later ones that fit in room

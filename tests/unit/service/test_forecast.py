@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from service.forecast import Costs, Forecast, Path, StageClock
+from service.forecast import MAX_CALIBRATION, Costs, Forecast, Path, StageClock
 
 
 def test_a_path_runs_the_stages_its_options_ask_for() -> None:
@@ -25,11 +25,17 @@ def test_a_plan_is_views_times_each_stage_and_once_for_the_answer() -> None:
                                   "respond": 0.002})
 
 
-def test_a_stage_slowed_on_its_thread_counts_its_wall_time_in_its_pool() -> None:
+def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations() -> None:
     f = Forecast(cores=2, prepare_threads=1)
-    f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # waited for a core a third of the time
-    assert f.seconds({"detection": 1.0}) == pytest.approx(1.5)
-    assert f.serial({"detection": 1.0}) == pytest.approx(1.5)
+    f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # its thread waited for a core
+    assert f.seconds({"detection": 1.0}) == pytest.approx(1.0)  # one thread, one core
+    f.calibrate(3.0, 1.0, weight=1.0)  # what was forecast at 1 s took 3 s
+    assert f.seconds({"detection": 1.0}) == pytest.approx(3.0)
+    f.calibrate(1.0, 1.0)  # a moving average
+    assert f.calibration == pytest.approx(0.8 * 3.0 + 0.2 * 1.0)
+    f.calibrate(1000.0, 1.0, weight=1.0)  # bounded
+    assert f.calibration == MAX_CALIBRATION
+    assert f.serial({"detection": 1.0}) == pytest.approx(1.0)  # the ideal, uncalibrated
 
 
 def test_the_forecast_is_the_tightest_of_the_cpu_and_the_pools() -> None:
