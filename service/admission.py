@@ -149,6 +149,11 @@ class Admission:
         self.costs.observe(stage, cpu_s, units, wall_s)
         self._show_costs()
 
+    def seed_calibration(self, ratio: float) -> None:
+        """The warm-up's wall seconds per ideal second (`Forecast.seed_calibration`)."""
+        self.forecast.seed_calibration(ratio)
+        self._show_costs()
+
     def done(self, ticket: Ticket, stage: CostStage, cpu_s: float, units: int,
              wall_s: float | None = None) -> None:
         """Learn `stage`'s cost from `ticket`'s measurement and take it off the work ahead."""

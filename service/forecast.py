@@ -19,14 +19,18 @@ the parallelism that runs them:
 - the prepare pool's stages over its threads (each one core at most);
 - the inference thread's stages, run serially (the forward pass over its intra-op cores);
 
-the largest of the three, times the forecast's calibration (`Forecast.calibration`): a moving
-average of each planned request's time from its plan to its last stage over the ideal seconds
-forecast for it then (`service.admission`), seeded by the warm-up's loaded run. It holds what
+the largest of the three, times the forecast's calibration (`Forecast.calibration`): the wall
+seconds the planned requests took from their plan to their last stage over the ideal seconds
+forecast for them then (`service.admission`), a ratio of sums that forgets over `MEMORY_S`
+ideal seconds (a request planned behind a queue weighs by its queue; one forecast under
+`MIN_IDEAL_S`, whose wall is mostly fixed delays, is not counted), seeded by the warm-up's
+loaded run. It holds what
 the ideal bounds leave out, whatever its cause: the event loop receiving and parsing bodies,
 the batcher's wait, the GIL, a client or another process on the same cores.
 Admission compares the forecast with the request's remaining time (`service.admission`).
 """
 
+import math
 import os
 import time
 from collections.abc import Iterable, Mapping
@@ -39,6 +43,9 @@ PER_REQUEST: frozenset[CostStage] = frozenset({"mesh", "respond"})  # cost per r
 PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh", "respond"})
 SMOOTHING = 0.2  # weight of a new measurement in a moving average
 MAX_CALIBRATION = 8.0  # the calibration stays within [1/8, 8]
+MEMORY_S = 10.0  # the calibration forgets over this many ideal seconds of planned requests
+MIN_IDEAL_S = 0.1  # a request forecast shorter does not calibrate (its fixed delays dominate)
+PRIOR_S = 2.0  # the weight, in ideal seconds, of the calibration's start (1, or the seed)
 
 Work = dict[CostStage, float]  # CPU seconds by stage
 Spent = dict[CostStage, tuple[float, float]]  # measured (CPU seconds, wall seconds) by stage
@@ -114,8 +121,14 @@ class Forecast:
     cores: int
     prepare_threads: int
     forward_cores: int = 1
-    calibration: float = 1.0  # wall seconds per ideal second while busy (`Calibration`)
     costs: Costs = field(default_factory=Costs)
+    _wall_s: float = PRIOR_S  # the calibration's sums of wall and ideal seconds, forgetting
+    _ideal_s: float = PRIOR_S
+
+    @property
+    def calibration(self) -> float:
+        """Wall seconds per ideal second, as measured (see the module doc)."""
+        return min(MAX_CALIBRATION, max(1.0 / MAX_CALIBRATION, self._wall_s / self._ideal_s))
 
     def _wall(self, stage: CostStage, cpu_s: float) -> float:
         """A stage's CPU seconds as its thread's wall seconds with its cores to itself."""
@@ -140,12 +153,17 @@ class Forecast:
         after another (its views are decoded and detected in one thread)."""
         return sum(self._wall(s, v) for s, v in work.items())
 
-    def calibrate(self, wall_s: float, ideal_s: float, weight: float = SMOOTHING) -> None:
-        """Something forecast at `ideal_s` ideal seconds took `wall_s`: learn the calibration
-        (a moving average, a new measurement at `weight`)."""
-        if ideal_s > 0:
-            ratio = min(MAX_CALIBRATION, max(1.0 / MAX_CALIBRATION, wall_s / ideal_s))
-            self.calibration = (1 - weight) * self.calibration + weight * ratio
+    def calibrate(self, wall_s: float, ideal_s: float) -> None:
+        """A request forecast at `ideal_s` ideal seconds took `wall_s`: the calibration
+        learns it, in proportion to `ideal_s` (from `MIN_IDEAL_S` on)."""
+        if ideal_s >= MIN_IDEAL_S:
+            keep = math.exp(-ideal_s / MEMORY_S)
+            self._wall_s = keep * self._wall_s + wall_s
+            self._ideal_s = keep * self._ideal_s + ideal_s
+
+    def seed_calibration(self, ratio: float) -> None:
+        """Start the calibration at `ratio` (the warm-up's), at the prior's weight."""
+        self._wall_s, self._ideal_s = ratio * PRIOR_S, PRIOR_S
 
 
 def _smooth(averages: dict[CostStage, float], stage: CostStage, value: float) -> None:

@@ -42,7 +42,7 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     paths: list[tuple[list[list[float]] | None, bool, Mesh]] = [
         ([_BOX] * len(files), False, "none"), (None, refine, "glb")]
     seeded: Work = {}
-    calibrated = 0
+    ratios: list[float] = []
     for boxes, refined, mesh in paths:
         path = Path(detection=runs_detection(predictor, boxes, False, refined),
                     refinement=refined, mesh=mesh != "none")
@@ -50,14 +50,15 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
                                            refined, mesh)
         # the loaded run's wall against its ideal: the calibration's seed (the paths' mean),
         # where the run is long enough to say more than its threads' hand-overs
-        forecast = state.admission.forecast
-        if forecast.ideal(loaded) >= _MIN_SEED_S:
-            calibrated += 1
-            forecast.calibrate(wall_s, forecast.ideal(loaded), weight=1.0 / calibrated)
+        ideal = state.admission.forecast.ideal(loaded)
+        if ideal >= _MIN_SEED_S:
+            ratios.append(wall_s / ideal)
         for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
             state.admission.seed(stage, cpu_s, units, wall_s)
             seeded[stage] = cpu_s / units
+    if ratios:
+        state.admission.seed_calibration(sum(ratios) / len(ratios))
     # the door's first guesses, by bytes: a refined request on the default path, another one
     # with boxes (the door cannot see them; the plan, once the body is read, will)
     size = sum(len(f) for f in files)

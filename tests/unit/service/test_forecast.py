@@ -29,11 +29,14 @@ def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations()
     f = Forecast(cores=2, prepare_threads=1)
     f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # its thread waited for a core
     assert f.seconds({"detection": 1.0}) == pytest.approx(1.0)  # one thread, one core
-    f.calibrate(3.0, 1.0, weight=1.0)  # what was forecast at 1 s took 3 s
+    f.seed_calibration(3.0)  # what was forecast at 1 s took 3 s
     assert f.seconds({"detection": 1.0}) == pytest.approx(3.0)
-    f.calibrate(1.0, 1.0)  # a moving average
-    assert f.calibration == pytest.approx(0.8 * 3.0 + 0.2 * 1.0)
-    f.calibrate(1000.0, 1.0, weight=1.0)  # bounded
+    f.calibrate(0.5, 0.01)  # planned alone, its wall mostly fixed delays: not counted
+    assert f.calibration == pytest.approx(3.0)
+    for _ in range(20):  # requests behind queues, at 1.5 s a second: it learns them
+        f.calibrate(3.0, 2.0)
+    assert f.calibration == pytest.approx(1.5, rel=0.05)
+    f.calibrate(1e6, 1.0)  # bounded
     assert f.calibration == MAX_CALIBRATION
     assert f.serial({"detection": 1.0}) == pytest.approx(1.0)  # the ideal, uncalibrated
 
