@@ -77,17 +77,20 @@ def bodies(pool: list[list[View]], path: str) -> list[Body]:
     return out
 
 
-async def post(port: int, body: Body) -> tuple[int, dict[str, str]]:
-    """POST one request on a connection of its own; (status, headers), 0 on a transport error.
+async def post(port: int, body: Body) -> tuple[int, dict[str, str], float]:
+    """POST one request on a connection of its own; (status, headers, the seconds its
+    connection took to open), status 0 on a transport error.
 
     A plain asyncio client: it writes the request and reads the answer at the same time, so a
     refusal sent before the body was read (the door's 429) arrives at once, as it does for a
     client that reads while it sends (as curl does); httpx reads only after sending all.
     """
+    start = time.monotonic()
     try:
         reader, writer = await asyncio.open_connection("127.0.0.1", port)
     except OSError:
-        return 0, {}
+        return 0, {}, time.monotonic() - start
+    connect_s = time.monotonic() - start
     head = (f"POST /reconstruct?{urlencode(body.params)} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
             f"Content-Type: {body.content_type}\r\nContent-Length: {len(body.content)}\r\n"
             "Connection: close\r\n\r\n").encode()
@@ -101,11 +104,11 @@ async def post(port: int, body: Body) -> tuple[int, dict[str, str]]:
             headers[name.strip().lower()] = value.strip()
         await reader.readexactly(int(headers.get("content-length", "0")))
     except (OSError, IndexError, ValueError, asyncio.IncompleteReadError):
-        return 0, {}
+        return 0, {}, connect_s
     finally:
         sending.cancel()
         writer.close()
-    return status, headers
+    return status, headers, connect_s
 
 
 @dataclass
@@ -113,6 +116,7 @@ class Outcome:
     index: int  # order sent
     status: int  # 0: a transport error
     latency_s: float
+    connect_s: float = 0.0  # of which opening the connection (the client's and the kernel's)
 
 
 @dataclass
@@ -130,8 +134,10 @@ class Row:
     def count(self, status: int) -> int:
         return sum(o.status == status for o in self.outcomes)
 
-    def p(self, status: int, q: float) -> float | None:
-        lat = [o.latency_s for o in self.outcomes if o.status == status]
+    def p(self, status: int, q: float, sent: bool = False) -> float | None:
+        """The `q`-th percentile latency of the `status` answers (`sent`: from the request's
+        first byte sent, its connection open)."""
+        lat = [o.latency_s - sent * o.connect_s for o in self.outcomes if o.status == status]
         return float(np.percentile(lat, q)) if lat else None
 
     def target(self) -> float:
@@ -149,6 +155,7 @@ class Row:
         n504 = self.count(504)
         late = [o.latency_s - self.timeout_s for o in self.outcomes if o.status == 504]
         p99_429 = self.p(429, 99)
+        p99_sent = self.p(429, 99, sent=True)
         errors = sum(o.status not in (200, 429, 504) for o in self.outcomes)
         ok = (self.count(200) >= self.target() and n504 <= 0.02 * self.size
               and all(x <= 1.0 for x in late) and (p99_429 is None or p99_429 <= 0.1)
@@ -157,7 +164,8 @@ class Row:
         return [self.path, str(self.size), f"{self.capacity_rps:.2f}", f"{self.target():.0f}",
                 str(self.count(200)), str(self.count(429)), str(n504), str(errors),
                 f"{100 * n504 / self.size:.1f}", f"{max(late):+.2f}" if late else "-",
-                "-" if p99_429 is None else f"{p99_429 * 1000:.0f}", self.door,
+                "-" if p99_429 is None else f"{p99_429 * 1000:.0f}",
+                "-" if p99_sent is None else f"{p99_sent * 1000:.0f}", self.door,
                 "-" if p50 is None else f"{p50 * 1000:.0f}", self.order(),
                 f"{self.wall_s:.1f}", f"{self.peak_mib:.0f}",
                 " ".join(f"{s[:3]} {v:.2f}" for s, v in self.forecast_error.items()) or "-",
@@ -165,7 +173,7 @@ class Row:
 
 
 HEAD = ["path", "burst", "capacity req/s", "target 200s", "200", "429", "504", "errors",
-        "504 %", "worst 504 after deadline s", "429 p99 ms",
+        "504 %", "worst 504 after deadline s", "429 p99 ms", "429 p99 from the first byte ms",
         "429s at the door: count, server p99 ms", "200 p50 ms",
         "arrival order of 200s", "wall s", "peak RSS MiB",
         "forecast error (measured / forecast CPU s)", "targets met"]
@@ -180,7 +188,7 @@ async def closed_loop(port: int, requests: list[Body], clients: int, seconds: fl
         nonlocal done
         i = k
         while time.monotonic() < stop:
-            status, headers = await post(port, requests[i % len(requests)])
+            status, headers, _ = await post(port, requests[i % len(requests)])
             if status == 200:
                 done += 1
             elif status == 429:
@@ -197,8 +205,8 @@ async def burst(port: int, requests: list[Body], size: int) -> tuple[list[Outcom
 
     async def one(i: int) -> Outcome:
         t = time.monotonic()
-        status, _ = await post(port, requests[i % len(requests)])
-        return Outcome(i, status, time.monotonic() - t)
+        status, _, connect_s = await post(port, requests[i % len(requests)])
+        return Outcome(i, status, time.monotonic() - t, connect_s)
 
     outcomes = await asyncio.gather(*(one(i) for i in range(size)))
     return list(outcomes), time.monotonic() - start
