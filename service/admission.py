@@ -18,7 +18,7 @@ Shedding by forecast (`service.forecast`): each request's cost on its path (its 
 each stage's learned CPU seconds a view) is planned once its views, boxes and options are known
 (`Ticket.plan`), and the work admitted ahead of it (the planned work not yet done of the
 requests with earlier deadlines, and a typical request's for those not yet planned) is turned
-into seconds by the machine's parallelism. A request that would then finish past
+into seconds by the machine's parallelism and the forecast's calibration. A request that would then finish past
 `HEADROOM` x its remaining time is refused with 429 before it is decoded, its Retry-After the
 seconds until the work ahead has drained enough; the door refuses the same way before the body
 is read, with a typical request's plan. The admitted work runs in deadline order
@@ -201,7 +201,7 @@ class Admission:
         """429 for a request forecast to finish in `seconds` with `remaining` left; its
         Retry-After: when the work ahead will have drained enough for it to fit."""
         self.metrics.admissions.labels(path=path, outcome="rejected").inc()
-        wait = math.ceil(seconds - HEADROOM * remaining)  # until it would pass the door
+        wait = math.ceil(seconds - HEADROOM * remaining)
         retry = min(MAX_RETRY_AFTER_S, max(self.retry_after_s, wait))
         return self._busy(f"the work ahead would take about {seconds:.1f} s, past this "
                           "request's deadline", "deadline_forecast", retry)
@@ -249,16 +249,15 @@ class Admission:
             return "inflight_bytes"
         return None
 
-    def _late_at_door(self, before: Work, waiter: "_Waiter", now: float,
-                      headroom: float = HEADROOM) -> ServiceError | None:
+    def _late_at_door(self, before: Work, waiter: "_Waiter", now: float) -> ServiceError | None:
         """429 for a request at the door whose forecast, behind `before` (the admitted work
-        and the waiters ahead of it), passes `headroom` x its remaining time."""
+        and the waiters ahead of it), misses its deadline."""
         guess = self._guess(waiter.declared_bytes, waiter.refined)
         if guess is None or not any(v > 0 for v in before.values()):
             return None  # nothing ahead: it goes in (as `plan` lets a request in alone)
         forecast = self.forecast.seconds(add(dict(before), guess))
         remaining = self.timeout_s - (now - waiter.arrived)
-        if forecast > headroom * remaining:
+        if forecast > HEADROOM * remaining:
             return self._refusal(forecast, remaining, "unread")
         return None
 
@@ -316,9 +315,7 @@ class Admission:
         for waiter in self._waiting:
             if waiter.wake.done():
                 continue
-            # let in on arrival within the headroom: refused now only when it cannot make
-            # its deadline at all (a late 429 is slow to come; the plan checks it exactly)
-            refusal = self._late_at_door(before, waiter, now, headroom=1.0)
+            refusal = self._late_at_door(before, waiter, now)
             if refusal is not None:
                 waiter.wake.set_exception(refusal)
                 continue
@@ -373,7 +370,7 @@ class Admission:
             remaining = ticket.remaining()
             ideal = max(self.forecast.ideal(add(ahead, own)), self.forecast.serial(own))
             forecast = self.forecast.calibration * ideal
-            if any_ahead and forecast > remaining:  # the door applied the headroom
+            if any_ahead and forecast > HEADROOM * remaining:
                 raise self._refusal(forecast, remaining, path.label)
             if self.views == 0 or self.views + views <= self.max_views:
                 break

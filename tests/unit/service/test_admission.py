@@ -96,10 +96,9 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
             await t1.plan(DEFAULT, 8)  # 0.64 s: nothing ahead, admitted
             with a.admit(0, time.monotonic()) as t2:
                 with pytest.raises(ServiceError, match="deadline") as refused:
-                    # (8 + 6) x 0.08 = 1.12 s > 1 s (the door's headroom is not applied again)
-                    await t2.plan(DEFAULT, 6)
+                    await t2.plan(DEFAULT, 4)  # (8 + 4) x 0.08 = 0.96 s > 0.9 x 1 s
                 assert refused.value.headers == {"Retry-After": "1"}
-                await t2.plan(BOXES, 8)  # 0.64 + 8 x 0.015 = 0.76 s fits in 1 s
+                await t2.plan(BOXES, 8)  # 0.64 + 8 x 0.015 = 0.76 s fits in 0.9 s
                 assert t2.left == pytest.approx({"decoding": 0.08, "forward": 0.16,
                                                  "respond": 0.0})
             t1.done("detection", 0.72, 8)  # its detection measured, off the work ahead
