@@ -18,11 +18,13 @@ Shedding by forecast (`service.forecast`): each request's cost on its path (its 
 each stage's learned CPU seconds a view) is planned once its views, boxes and options are known
 (`Ticket.plan`), and the work admitted ahead of it (the planned work not yet done of the
 requests with earlier deadlines, and a typical request's for those not yet planned) is turned
-into seconds by the machine's parallelism and the forecast's calibration. A request that would then finish past
-`HEADROOM` x its remaining time is refused with 429 before it is decoded, its Retry-After the
-seconds until the work ahead has drained enough; the door refuses the same way before the body
-is read, with a typical request's plan. The admitted work runs in deadline order
-(`service.scheduling.DeadlinePool`, the batcher's FIFO queue), so what is admitted finishes.
+into seconds by the machine's parallelism and the forecast's calibration. A request that would
+then finish past `HEADROOM` x its remaining time is refused with 429 before it is decoded, its
+Retry-After the seconds until the work ahead has drained enough; the door refuses the same way
+before the body is read, with a typical request's plan (its event loop work, ``receiving``,
+included: the loop's CPU per view planned, `Admission._receiving`). The admitted work runs in
+deadline order (`service.scheduling.DeadlinePool`, the batcher's FIFO queue), so what is
+admitted finishes.
 """
 
 import asyncio
@@ -43,6 +45,7 @@ DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at
 # runs on the event loop (receiving and parsing bodies, answering) and the batcher's wait.
 HEADROOM = 0.9
 MAX_RETRY_AFTER_S = 60
+LOOP_WINDOW_S = 0.05  # the event loop's CPU is learned over windows of this many CPU seconds
 
 
 class Expired(Exception):
@@ -140,6 +143,7 @@ class Admission:
         self.default_refine = False  # a request that does not say is refined (set at load)
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
         self._view_room = asyncio.Event()  # set whenever views in flight are released
+        self._loop_clock: tuple[float, int] | None = None  # (loop CPU s, views planned)
 
     # ---- the forecast ---------------------------------------------------------------------
 
@@ -364,7 +368,8 @@ class Admission:
         """Count `views` views of an admitted request on `path` and plan its work, before any
         is decoded: they wait while they would pass the views in flight (its deadline bounds
         the wait); 429 when the forecast says they cannot make it."""
-        own = self.costs.plan(path, views)
+        whole = self.costs.plan(path, views)  # the door's guesses learn it whole
+        own = {s: v for s, v in whole.items() if s != "receiving"}  # received: its body parsed
         while True:
             ahead, any_ahead = self._ahead(ticket.deadline)
             remaining = ticket.remaining()
@@ -379,12 +384,29 @@ class Admission:
         self.metrics.admissions.labels(path=path.label, outcome="admitted").inc()
         self.views += views
         ticket.views += views
+        self._receiving(views)
         ticket.left, ticket.planned = dict(own), dict(own)
         ticket.planned_at, ticket.ideal_s = time.monotonic(), ideal
-        self.learn(own, ticket.declared_bytes, ticket.refined)
+        self.learn(whole, ticket.declared_bytes, ticket.refined)
         self._backlog()
         self._update()
         self._wake()  # the work ahead of the waiters is known better now
+
+    def _receiving(self, views: int) -> None:
+        """Learn the event loop's CPU seconds per view planned (``receiving``), over windows of
+        at least `LOOP_WINDOW_S` of its CPU (called on the loop, as each request is planned)."""
+        now = time.thread_time()
+        if self._loop_clock is None:
+            self._loop_clock = (now, 0)
+            return
+        start, planned = self._loop_clock
+        planned += views
+        if now - start >= LOOP_WINDOW_S:
+            self.costs.observe("receiving", now - start, planned)
+            self._show_costs()
+            self._loop_clock = (now, 0)
+        else:
+            self._loop_clock = (start, planned)
 
     def _update(self) -> None:
         self.metrics.inflight_requests.set(self.requests)

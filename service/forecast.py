@@ -1,7 +1,9 @@
 """Admission's forecast: what a request costs on the path it takes, and when the work admitted
 ahead of it will be done.
 
-A request's path is which stages its options run (`Path`): every request is decoded, computed
+A request's path is which stages its options run (`Path`): every request is received (the
+event loop's work: the connection, the body and its multipart parsing, the answer sent; learned
+as the loop thread's CPU per view planned, `service.admission`), decoded, computed
 (the forward pass and the read-out) and answered; a view without a box (or a request asking for
 keypoints or refinement) also runs the keypoint model's detection; a refined request is fitted;
 a mesh answer builds a GLB or OBJ (its cost, ``mesh``, includes the rest of the answer,
@@ -18,8 +20,9 @@ the parallelism that runs them:
 - all the work ahead over the cores the process may use;
 - the prepare pool's stages over its threads (each one core at most);
 - the inference thread's stages, run serially (the forward pass over its intra-op cores);
+- the event loop's, run serially;
 
-the largest of the three, times the forecast's calibration (`Forecast.calibration`): the wall
+the largest of the four, times the forecast's calibration (`Forecast.calibration`): the wall
 seconds the planned requests took from their plan to their last stage over the ideal seconds
 forecast for them then (`service.admission`), a ratio of sums that forgets over `MEMORY_S`
 ideal seconds (a request planned behind a queue weighs by its queue; one forecast under
@@ -37,10 +40,12 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
-CostStage = Literal["decoding", "detection", "forward", "refinement", "mesh", "respond"]
+CostStage = Literal["receiving", "decoding", "detection", "forward", "refinement", "mesh",
+                    "respond"]
 COST_STAGES: tuple[CostStage, ...] = get_args(CostStage)
 PER_REQUEST: frozenset[CostStage] = frozenset({"mesh", "respond"})  # cost per request, not view
 PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh", "respond"})
+LOOP_STAGES: frozenset[CostStage] = frozenset({"receiving"})  # on the event loop
 SMOOTHING = 0.2  # weight of a new measurement in a moving average
 MAX_CALIBRATION = 8.0  # the calibration stays within [1/8, 8]
 MEMORY_S = 10.0  # the calibration forgets over this many ideal seconds of planned requests
@@ -139,9 +144,11 @@ class Forecast:
         pools' (see the module doc)."""
         total = sum(work.values())
         prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
-        inference = sum(self._wall(s, v) for s, v in work.items() if s not in PREPARE_STAGES)
+        loop = sum(v for s, v in work.items() if s in LOOP_STAGES)
+        inference = sum(self._wall(s, v) for s, v in work.items()
+                        if s not in PREPARE_STAGES | LOOP_STAGES)
         return max(total / self.cores, prepare / min(self.prepare_threads, self.cores),
-                   inference)
+                   inference, loop)
 
     def seconds(self, work: Mapping[CostStage, float]) -> float:
         """When `work` (CPU seconds by stage, the caller's own included) is done, run in

@@ -8,8 +8,9 @@ from service.forecast import MAX_CALIBRATION, Costs, Forecast, Path, StageClock
 
 
 def test_a_path_runs_the_stages_its_options_ask_for() -> None:
-    assert Path(False, False, False).stages() == ("decoding", "forward", "respond")
-    assert Path(True, True, True).stages() == ("decoding", "detection", "forward",
+    assert Path(False, False, False).stages() == ("receiving", "decoding", "forward",
+                                                  "respond")
+    assert Path(True, True, True).stages() == ("receiving", "decoding", "detection", "forward",
                                                "refinement", "mesh")
     assert Path(True, True, False).label == "detection+refine"
     assert Path(False, False, True).label == "boxes+mesh"
@@ -21,8 +22,8 @@ def test_a_plan_is_views_times_each_stage_and_once_for_the_answer() -> None:
     costs.observe("respond", 0.002, 1)
     costs.observe("detection", 1.0, 10)  # moving average: 0.8 x 0.05 + 0.2 x 0.1
     plan = costs.plan(Path(True, False, False), 4)
-    assert plan == pytest.approx({"decoding": 0.0, "detection": 4 * 0.06, "forward": 0.0,
-                                  "respond": 0.002})
+    assert plan == pytest.approx({"receiving": 0.0, "decoding": 0.0, "detection": 4 * 0.06,
+                                  "forward": 0.0, "respond": 0.002})
 
 
 def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations() -> None:
@@ -63,4 +64,4 @@ def test_the_stage_clock_counts_this_threads_cpu_by_stage() -> None:
     cpu, wall = spent["decoding"]
     assert 0.02 <= cpu < 0.05 and wall >= cpu + 0.05  # the sleep: wall, not CPU
     with pytest.raises(ValueError, match="not a cost stage"):
-        StageClock().mark("receiving")
+        StageClock().mark("queue")
