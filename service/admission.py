@@ -369,7 +369,7 @@ class Admission:
         is decoded: they wait while they would pass the views in flight (its deadline bounds
         the wait); 429 when the forecast says they cannot make it."""
         whole = self.costs.plan(path, views)  # the door's guesses learn it whole
-        own = {s: v for s, v in whole.items() if s != "receiving"}  # received: its body parsed
+        own: Work = {s: v for s, v in whole.items() if s != "receiving"}  # received: parsed
         while True:
             ahead, any_ahead = self._ahead(ticket.deadline)
             remaining = ticket.remaining()
