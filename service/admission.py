@@ -368,6 +368,7 @@ class Admission:
         """Count `views` views of an admitted request on `path` and plan its work, before any
         is decoded: they wait while they would pass the views in flight (its deadline bounds
         the wait); 429 when the forecast says they cannot make it."""
+        self._receiving(views)  # the loop's work so far, this request's body included
         whole = self.costs.plan(path, views)  # the door's guesses learn it whole
         own: Work = {s: v for s, v in whole.items() if s != "receiving"}  # received: parsed
         while True:
@@ -384,7 +385,6 @@ class Admission:
         self.metrics.admissions.labels(path=path.label, outcome="admitted").inc()
         self.views += views
         ticket.views += views
-        self._receiving(views)
         ticket.left, ticket.planned = dict(own), dict(own)
         ticket.planned_at, ticket.ideal_s = time.monotonic(), ideal
         self.learn(whole, ticket.declared_bytes, ticket.refined)

@@ -158,3 +158,22 @@ def test_an_expired_ticket_stops_the_next_stage() -> None:
             t.check("decoding")
         assert e.value.stage == "decoding"
     assert a.metrics.expired.labels(stage="decoding", reason="deadline")._value.get() == 1
+
+
+def test_the_event_loops_cpu_per_view_planned_is_learned_and_counted_ahead() -> None:
+    async def main() -> None:
+        a = _admission(max_views=100, max_requests=10, timeout_s=10.0)
+        _seed(a, decoding=0.001)
+        with a.admit(0, time.monotonic()) as t1:
+            await t1.plan(BOXES, 4)  # the loop's clock starts
+            start = time.thread_time()
+            while time.thread_time() - start < 0.08:  # the loop parses bodies, say
+                pass
+            with a.admit(0, time.monotonic()) as t2:
+                await t2.plan(BOXES, 4)  # 0.08 CPU s over these 4 views
+                assert 0.02 <= a.costs.per_unit["receiving"] < 0.04
+                assert "receiving" not in (t2.left or {})  # its own body is received
+                # the door's guess of a request not yet planned learns it (a moving average)
+                assert (a._guess(0, False) or {})["receiving"] > 0
+
+    asyncio.run(main())
