@@ -18,11 +18,13 @@ Shedding by forecast (`service.forecast`): each request's cost on its path (its 
 each stage's learned CPU seconds a view) is planned once its views, boxes and options are known
 (`Ticket.plan`), and the work admitted ahead of it (the planned work not yet done of the
 requests with earlier deadlines, and a typical request's for those not yet planned) is turned
-into seconds by the machine's parallelism. A request that would then finish past
-`HEADROOM` x its remaining time is refused with 429 before it is decoded, its Retry-After the
-seconds until the work ahead has drained enough; the door refuses the same way before the body
-is read, with a typical request's plan. The admitted work runs in deadline order
-(`service.scheduling.DeadlinePool`, the batcher's FIFO queue), so what is admitted finishes.
+into seconds by the machine's parallelism and the forecast's calibration. A request that would
+then finish past `HEADROOM` x its remaining time is refused with 429 before it is decoded, its
+Retry-After the seconds until the work ahead has drained enough; the door refuses the same way
+before the body is read, with a typical request's plan (its event loop work, ``receiving``,
+included: the loop's CPU per view planned, `Admission._receiving`). The admitted work runs in
+deadline order (`service.scheduling.DeadlinePool`, the batcher's FIFO queue), so what is
+admitted finishes.
 """
 
 import asyncio
@@ -34,7 +36,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from service.errors import ServiceError
-from service.forecast import CostStage, Forecast, Path, Throughput, Work, add, total
+from service.forecast import CostStage, Forecast, Path, Work, add, total
 from service.metrics import Metrics
 from service.stages import Stage
 
@@ -43,6 +45,7 @@ DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at
 # runs on the event loop (receiving and parsing bodies, answering) and the batcher's wait.
 HEADROOM = 0.9
 MAX_RETRY_AFTER_S = 60
+LOOP_WINDOW_S = 0.05  # the event loop's CPU is learned over windows of this many CPU seconds
 
 
 class Expired(Exception):
@@ -78,6 +81,8 @@ class Ticket:
     refined: bool = False  # what the door saw in its query: it asks to be refined
     left: Work | None = None  # planned CPU seconds of the stages not yet done; None: unplanned
     planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
+    planned_at: float = 0.0  # time.monotonic() of the plan
+    ideal_s: float = 0.0  # the forecast's ideal seconds for it then (with the work ahead)
 
     def remaining(self) -> float:
         return self.deadline - time.monotonic()
@@ -130,8 +135,6 @@ class Admission:
         self.views = 0
         self.bytes = 0
         self.costs = self.forecast.costs
-        self.throughput = Throughput()
-        self._done_cpu_s = 0.0  # stage CPU seconds done since start
         self._tickets: list[Ticket] = []  # admitted, in deadline order
         # moving averages of the planned requests' work, and per declared byte, for refined
         # and unrefined requests apart (the door knows that much from the query)
@@ -140,6 +143,7 @@ class Admission:
         self.default_refine = False  # a request that does not say is refined (set at load)
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
         self._view_room = asyncio.Event()  # set whenever views in flight are released
+        self._loop_clock: tuple[float, int] | None = None  # (loop CPU s, views planned)
 
     # ---- the forecast ---------------------------------------------------------------------
 
@@ -147,6 +151,11 @@ class Admission:
              wall_s: float | None = None) -> None:
         """A measurement outside any request (the warm-up's)."""
         self.costs.observe(stage, cpu_s, units, wall_s)
+        self._show_costs()
+
+    def seed_calibration(self, ratio: float) -> None:
+        """The warm-up's wall seconds per ideal second (`Forecast.seed_calibration`)."""
+        self.forecast.seed_calibration(ratio)
         self._show_costs()
 
     def done(self, ticket: Ticket, stage: CostStage, cpu_s: float, units: int,
@@ -159,9 +168,10 @@ class Admission:
             self.metrics.forecast_error.labels(stage=stage).observe(cpu_s / planned)
         if ticket.left is not None:
             ticket.left.pop(stage, None)
+            if not ticket.left:  # its last stage: the forecast's calibration learns
+                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s)
         self.costs.observe(stage, cpu_s, units, wall_s)
-        self._done_cpu_s += cpu_s
-        self.throughput.sample(self.forecast, self._done_cpu_s, self._backlog())
+        self._backlog()
         self._show_costs()
 
     def _backlog(self) -> float:
@@ -174,8 +184,9 @@ class Admission:
     def _show_costs(self) -> None:
         for stage, value in self.costs.per_unit.items():
             self.metrics.stage_cost.labels(stage=stage).set(value)
-        if self.forecast.rate is not None:
-            self.metrics.throughput.set(self.forecast.rate)
+        for stage, value in self.costs.wall_per_cpu.items():
+            self.metrics.stage_wall.labels(stage=stage).set(value)
+        self.metrics.calibration.set(self.forecast.calibration)
 
     def _ahead(self, before: float) -> tuple[Work, bool]:
         """The work not yet done of the admitted requests with deadlines before `before`, and
@@ -357,11 +368,14 @@ class Admission:
         """Count `views` views of an admitted request on `path` and plan its work, before any
         is decoded: they wait while they would pass the views in flight (its deadline bounds
         the wait); 429 when the forecast says they cannot make it."""
-        own = self.costs.plan(path, views)
+        self._receiving(views)  # the loop's work so far, this request's body included
+        whole = self.costs.plan(path, views)  # the door's guesses learn it whole
+        own: Work = {s: v for s, v in whole.items() if s != "receiving"}  # received: parsed
         while True:
             ahead, any_ahead = self._ahead(ticket.deadline)
             remaining = ticket.remaining()
-            forecast = max(self.forecast.seconds(add(ahead, own)), self.forecast.serial(own))
+            ideal = max(self.forecast.ideal(add(ahead, own)), self.forecast.serial(own))
+            forecast = self.forecast.calibration * ideal
             if any_ahead and forecast > HEADROOM * remaining:
                 raise self._refusal(forecast, remaining, path.label)
             if self.views == 0 or self.views + views <= self.max_views:
@@ -372,10 +386,27 @@ class Admission:
         self.views += views
         ticket.views += views
         ticket.left, ticket.planned = dict(own), dict(own)
-        self.learn(own, ticket.declared_bytes, ticket.refined)
+        ticket.planned_at, ticket.ideal_s = time.monotonic(), ideal
+        self.learn(whole, ticket.declared_bytes, ticket.refined)
         self._backlog()
         self._update()
         self._wake()  # the work ahead of the waiters is known better now
+
+    def _receiving(self, views: int) -> None:
+        """Learn the event loop's CPU seconds per view planned (``receiving``), over windows of
+        at least `LOOP_WINDOW_S` of its CPU (called on the loop, as each request is planned)."""
+        now = time.thread_time()
+        if self._loop_clock is None:
+            self._loop_clock = (now, 0)
+            return
+        start, planned = self._loop_clock
+        planned += views
+        if now - start >= LOOP_WINDOW_S:
+            self.costs.observe("receiving", now - start, planned)
+            self._show_costs()
+            self._loop_clock = (now, 0)
+        else:
+            self._loop_clock = (start, planned)
 
     def _update(self) -> None:
         self.metrics.inflight_requests.set(self.requests)

@@ -1,7 +1,9 @@
 """Admission's forecast: what a request costs on the path it takes, and when the work admitted
 ahead of it will be done.
 
-A request's path is which stages its options run (`Path`): every request is decoded, computed
+A request's path is which stages its options run (`Path`): every request is received (the
+event loop's work: the connection, the body and its multipart parsing, the answer sent; learned
+as the loop thread's CPU per view planned, `service.admission`), decoded, computed
 (the forward pass and the read-out) and answered; a view without a box (or a request asking for
 keypoints or refinement) also runs the keypoint model's detection; a refined request is fitted;
 a mesh answer builds a GLB or OBJ (its cost, ``mesh``, includes the rest of the answer,
@@ -10,31 +12,45 @@ moving average of the CPU seconds it took per view, or per request for the answe
 the warm-up (`service.warmup`), so the forecast knows the default path's 75 ms a view of
 detection and refinement from the first request on.
 
-Seconds are CPU seconds, read from the thread's own clock (`time.thread_time`): contention
-does not inflate them, so costs measured in a quiet warm-up and under a burst agree, and the
-forecast divides them by the parallelism that runs them (`Forecast.seconds`):
+Seconds are CPU seconds, read from the thread's own clock (`time.thread_time`; the forward
+pass's times its intra-op threads): contention does not inflate them, so costs measured in a
+quiet warm-up and under a burst agree. `Forecast.seconds` turns them into wall seconds with
+the parallelism that runs them:
 
-- all the work ahead over the CPU seconds the service gets done per second (the CPU bound:
-  the cores the process may use, or fewer where `Throughput` measured fewer under load: the
-  machine shared with other processes, the event loop's own work),
-- the prepare pool's stages over its threads (each one core),
-- the inference thread's stages over the cores each uses (one worker, run serially).
+- all the work ahead over the cores the process may use;
+- the prepare pool's stages over its threads (each one core at most);
+- the inference thread's stages, run serially (the forward pass over its intra-op cores);
+- the event loop's, run serially;
 
-The largest of the three is the forecast; admission compares it with the request's remaining
-time (`service.admission`).
+the largest of the four, times the forecast's calibration (`Forecast.calibration`): the wall
+seconds the planned requests took from their plan to their last stage over the ideal seconds
+forecast for them then (`service.admission`), a ratio of sums that forgets over `MEMORY_S`
+ideal seconds (a request planned behind a queue weighs by its queue; one forecast under
+`MIN_IDEAL_S`, whose wall is mostly fixed delays, is not counted), seeded by the warm-up's
+loaded run. It holds what
+the ideal bounds leave out, whatever its cause: the event loop receiving and parsing bodies,
+the batcher's wait, the GIL, a client or another process on the same cores.
+Admission compares the forecast with the request's remaining time (`service.admission`).
 """
 
+import math
 import os
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
-CostStage = Literal["decoding", "detection", "forward", "refinement", "mesh", "respond"]
+CostStage = Literal["receiving", "decoding", "detection", "forward", "refinement", "mesh",
+                    "respond"]
 COST_STAGES: tuple[CostStage, ...] = get_args(CostStage)
 PER_REQUEST: frozenset[CostStage] = frozenset({"mesh", "respond"})  # cost per request, not view
 PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh", "respond"})
-SMOOTHING = 0.2  # weight of a new measurement in a stage's moving average
+LOOP_STAGES: frozenset[CostStage] = frozenset({"receiving"})  # on the event loop
+SMOOTHING = 0.2  # weight of a new measurement in a moving average
+MAX_CALIBRATION = 8.0  # the calibration stays within [1/8, 8]
+MEMORY_S = 10.0  # the calibration forgets over this many ideal seconds of planned requests
+MIN_IDEAL_S = 0.1  # a request forecast shorter does not calibrate (its fixed delays dominate)
+PRIOR_S = 2.0  # the weight, in ideal seconds, of the calibration's start (1, or the seed)
 
 Work = dict[CostStage, float]  # CPU seconds by stage
 Spent = dict[CostStage, tuple[float, float]]  # measured (CPU seconds, wall seconds) by stage
@@ -74,8 +90,9 @@ def usable_cores() -> int:
 @dataclass
 class Costs:
     """Each stage's moving averages: CPU seconds per view (per request for `PER_REQUEST`), and
-    the wall seconds its thread took per CPU second (`wall_per_cpu`: 1 alone on a core, more
-    when the thread waits for a core or the GIL, less for the forward pass's several cores)."""
+    the wall seconds its thread took per CPU second (`wall_per_cpu`, shown in /metrics: 1 alone
+    on a core, more when the thread waits for a core or the GIL, less for the forward pass's
+    several cores; the forecast's bounds do not use it, see the module doc)."""
 
     per_unit: dict[CostStage, float] = field(default_factory=dict)
     wall_per_cpu: dict[CostStage, float] = field(default_factory=dict)
@@ -109,57 +126,51 @@ class Forecast:
     cores: int
     prepare_threads: int
     forward_cores: int = 1
-    rate: float | None = None  # CPU seconds of stage work done per second, measured under load
-    costs: Costs = field(default_factory=Costs)  # the stages' wall seconds per CPU second
+    costs: Costs = field(default_factory=Costs)
+    _wall_s: float = PRIOR_S  # the calibration's sums of wall and ideal seconds, forgetting
+    _ideal_s: float = PRIOR_S
+
+    @property
+    def calibration(self) -> float:
+        """Wall seconds per ideal second, as measured (see the module doc)."""
+        return min(MAX_CALIBRATION, max(1.0 / MAX_CALIBRATION, self._wall_s / self._ideal_s))
 
     def _wall(self, stage: CostStage, cpu_s: float) -> float:
-        """A stage's CPU seconds as its thread's wall seconds (as measured; until then: one
-        core, or the forward pass's cores)."""
-        default = 1.0 / self.forward_cores if stage == "forward" else 1.0
-        return cpu_s * self.costs.wall_per_cpu.get(stage, default)
+        """A stage's CPU seconds as its thread's wall seconds with its cores to itself."""
+        return cpu_s / self.forward_cores if stage == "forward" else cpu_s
+
+    def ideal(self, work: Mapping[CostStage, float]) -> float:
+        """Seconds for `work` on an ideal machine: the largest of the CPU bound and the two
+        pools' (see the module doc)."""
+        total = sum(work.values())
+        prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
+        loop = sum(v for s, v in work.items() if s in LOOP_STAGES)
+        inference = sum(self._wall(s, v) for s, v in work.items()
+                        if s not in PREPARE_STAGES | LOOP_STAGES)
+        return max(total / self.cores, prepare / min(self.prepare_threads, self.cores),
+                   inference, loop)
 
     def seconds(self, work: Mapping[CostStage, float]) -> float:
         """When `work` (CPU seconds by stage, the caller's own included) is done, run in
-        deadline order on this machine: the largest of the CPU bound and the two pools'."""
-        total = sum(work.values())
-        prepare = sum(self._wall(s, v) for s, v in work.items() if s in PREPARE_STAGES)
-        inference = sum(self._wall(s, v) for s, v in work.items() if s not in PREPARE_STAGES)
-        rate = self.cores if self.rate is None else min(self.rate, self.cores)
-        return max(total / rate, prepare / min(self.prepare_threads, self.cores), inference)
+        deadline order on this machine."""
+        return self.calibration * self.ideal(work)
 
     def serial(self, work: Mapping[CostStage, float]) -> float:
-        """How long one request's own `work` takes at the least: its stages run one after
-        another (its views are decoded and detected in one thread)."""
+        """How long one request's own `work` takes at the least, ideally: its stages run one
+        after another (its views are decoded and detected in one thread)."""
         return sum(self._wall(s, v) for s, v in work.items())
 
+    def calibrate(self, wall_s: float, ideal_s: float) -> None:
+        """A request forecast at `ideal_s` ideal seconds took `wall_s`: the calibration
+        learns it, in proportion to `ideal_s` (from `MIN_IDEAL_S` on)."""
+        if ideal_s >= MIN_IDEAL_S:
+            keep = math.exp(-ideal_s / MEMORY_S)
+            self._wall_s = keep * self._wall_s + wall_s
+            self._ideal_s = keep * self._ideal_s + ideal_s
 
-@dataclass
-class Throughput:
-    """Measures `Forecast.rate`: the stage CPU seconds done per wall second, over windows of at
-    least `window_s` in which the service stayed busy (its planned backlog at least a window
-    long at the start and the end; an idle window says nothing about capacity).
-
-    Call `sample` whenever work is done, with the CPU seconds done in all and the backlog.
-    """
-
-    window_s: float = 0.5
-    _start: tuple[float, float] | None = None  # (time, CPU seconds done) at the window's start
-
-    def sample(self, forecast: Forecast, done_cpu_s: float, backlog_s: float) -> None:
-        now = time.monotonic()
-        if backlog_s < self.window_s:
-            self._start = None
-            return
-        if self._start is None:
-            self._start = (now, done_cpu_s)
-            return
-        t0, cpu0 = self._start
-        if now - t0 < self.window_s:
-            return
-        rate = (done_cpu_s - cpu0) / (now - t0)
-        old = forecast.rate
-        forecast.rate = rate if old is None else (1 - SMOOTHING) * old + SMOOTHING * rate
-        self._start = (now, done_cpu_s)
+    def seed_calibration(self, ratio: float) -> None:
+        """Start the calibration at `ratio` (the warm-up's), at the prior's weight."""
+        self._wall_s, self._ideal_s = ratio * PRIOR_S, PRIOR_S
 
 
 def _smooth(averages: dict[CostStage, float], stage: CostStage, value: float) -> None:

@@ -4,12 +4,13 @@ import time
 
 import pytest
 
-from service.forecast import Costs, Forecast, Path, StageClock
+from service.forecast import MAX_CALIBRATION, Costs, Forecast, Path, StageClock
 
 
 def test_a_path_runs_the_stages_its_options_ask_for() -> None:
-    assert Path(False, False, False).stages() == ("decoding", "forward", "respond")
-    assert Path(True, True, True).stages() == ("decoding", "detection", "forward",
+    assert Path(False, False, False).stages() == ("receiving", "decoding", "forward",
+                                                  "respond")
+    assert Path(True, True, True).stages() == ("receiving", "decoding", "detection", "forward",
                                                "refinement", "mesh")
     assert Path(True, True, False).label == "detection+refine"
     assert Path(False, False, True).label == "boxes+mesh"
@@ -21,15 +22,24 @@ def test_a_plan_is_views_times_each_stage_and_once_for_the_answer() -> None:
     costs.observe("respond", 0.002, 1)
     costs.observe("detection", 1.0, 10)  # moving average: 0.8 x 0.05 + 0.2 x 0.1
     plan = costs.plan(Path(True, False, False), 4)
-    assert plan == pytest.approx({"decoding": 0.0, "detection": 4 * 0.06, "forward": 0.0,
-                                  "respond": 0.002})
+    assert plan == pytest.approx({"receiving": 0.0, "decoding": 0.0, "detection": 4 * 0.06,
+                                  "forward": 0.0, "respond": 0.002})
 
 
-def test_a_stage_slowed_on_its_thread_counts_its_wall_time_in_its_pool() -> None:
+def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations() -> None:
     f = Forecast(cores=2, prepare_threads=1)
-    f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # waited for a core a third of the time
-    assert f.seconds({"detection": 1.0}) == pytest.approx(1.5)
-    assert f.serial({"detection": 1.0}) == pytest.approx(1.5)
+    f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # its thread waited for a core
+    assert f.seconds({"detection": 1.0}) == pytest.approx(1.0)  # one thread, one core
+    f.seed_calibration(3.0)  # what was forecast at 1 s took 3 s
+    assert f.seconds({"detection": 1.0}) == pytest.approx(3.0)
+    f.calibrate(0.5, 0.01)  # planned alone, its wall mostly fixed delays: not counted
+    assert f.calibration == pytest.approx(3.0)
+    for _ in range(20):  # requests behind queues, at 1.5 s a second: it learns them
+        f.calibrate(3.0, 2.0)
+    assert f.calibration == pytest.approx(1.5, rel=0.05)
+    f.calibrate(1e6, 1.0)  # bounded
+    assert f.calibration == MAX_CALIBRATION
+    assert f.serial({"detection": 1.0}) == pytest.approx(1.0)  # the ideal, uncalibrated
 
 
 def test_the_forecast_is_the_tightest_of_the_cpu_and_the_pools() -> None:
@@ -54,4 +64,4 @@ def test_the_stage_clock_counts_this_threads_cpu_by_stage() -> None:
     cpu, wall = spent["decoding"]
     assert 0.02 <= cpu < 0.05 and wall >= cpu + 0.05  # the sleep: wall, not CPU
     with pytest.raises(ValueError, match="not a cost stage"):
-        StageClock().mark("receiving")
+        StageClock().mark("queue")
