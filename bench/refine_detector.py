@@ -12,7 +12,8 @@ swap rate (per view, from `DetectorKeypointRefiner`) and the views judged incons
 ``--other-person P``: a diagnostic for `refinement.views[].consistent`: in each request with
 at least 3 views, the keypoints of its last view are replaced by those of the same view of
 another sample (index + P) before the fit: the table then gives the share of those views caught
-(``consistent = false``) and the false alarms on the other views.
+(``consistent = false``) and the false alarms on the other views. `bench/consistency.py`
+measures the signals behind that flag.
 
     /work/wt/heavy .venv/bin/python bench/refine_detector.py --data test=data/synth/easy_test \\
         --views 1 2 4 8 --lever default='{}' --out runs/levers.json
@@ -44,9 +45,6 @@ from model.training.builders import build_body, load_model, open_dataset  # noqa
 
 logger = logging.getLogger("bench.refine_detector")
 POINTS: list[tuple[torch.Tensor, torch.Tensor]] = []  # the last fit's residuals, confident
-SPREADS: list[tuple[int, int, float, float]] = []  # --force-reject-last: 0 at the shared fit,
-# 1 after leaving the last view out; views; the last view's spread; the request's median
-CALLS: list[int] = []
 RESIDUALS: dict[str, dict[str, Any]] = {}  # --other-person: set -> lever -> residuals
 CHECKPOINT = ROOT / "model" / "assets" / "uhmr_demo.safetensors"
 
@@ -232,9 +230,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-samples", type=int, default=0)
     parser.add_argument("--other-person", type=int, default=None, metavar="P",
                         help="replace the last view of requests of >= 3 views by sample i + P's")
-    parser.add_argument("--force-reject-last", action="store_true",
-                        help="diagnostic: leave the last view of every request of >= 3 fitted "
-                             "views out of the shared body (its residual: leave-one-out)")
     parser.add_argument("--timing", type=int, default=0, metavar="N",
                         help="only time N refinements of --timing-views views of the first "
                              "--data, batch 1, per lever")
@@ -243,24 +238,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     torch.set_num_threads(1)
-    if args.force_reject_last:
-        import model.refine.hypotheses as hyp
-
-        def last(error: torch.Tensor, fit: torch.Tensor, threshold: float, ratio: float,
-                 min_views: int) -> torch.Tensor:
-            n = fit.sum(dim=1)
-            out = torch.zeros_like(fit)
-            out[torch.arange(fit.shape[0]), (n - 1).clamp_min(0)] = n >= min_views
-            value = torch.where(fit, error, torch.full_like(error, float("nan")))
-            typical = value.nanmedian(dim=1).values
-            CALLS.append(len(CALLS) % 2)
-            for b in range(fit.shape[0]):
-                if int(n[b]) >= min_views:
-                    SPREADS.append((CALLS[-1], int(n[b]), float(error[b, int(n[b]) - 1]),
-                                    float(typical[b])))
-            return out & fit
-
-        hyp.inconsistent_views = last  # type: ignore[assignment]
     if args.other_person is not None:
         import model.refine.fit as fit
 
@@ -292,8 +269,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
     args.out.with_suffix(".md").write_text(markdown(results, levers))
-    if SPREADS:
-        args.out.with_suffix(".spreads.json").write_text(json.dumps(SPREADS) + "\n")
     if RESIDUALS:
         args.out.with_suffix(".residuals.json").write_text(json.dumps(RESIDUALS) + "\n")
     print(markdown(results, levers))

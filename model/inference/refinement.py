@@ -46,13 +46,14 @@ def detector_refine_config() -> RefineConfig:
     """The fit's settings for BlazePose's keypoints (measured in `bench/results/refinement.md`,
     "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
     fit before the first step (requests of 2 or more fitted views), confidence squared in the
-    weights, a final robust scale of 0.03 of the view's size, and views the shared body cannot
-    explain left out of it (`RefinementReport` ``consistent``)."""
+    weights, a final robust scale of 0.03 of the view's size, and views the other views' body
+    cannot explain left out of it (`RefinementReport` ``consistent``; the held-out thresholds
+    at 3 and at 4 or more fitted views flag 2% of the views of one person on renders:
+    `bench/results/consistency.md`)."""
     from model.refine import RefineConfig
 
     return RefineConfig(swap_at=(0,), swap_min_views=2, confidence_power=2.0, robust_scale=0.03,
-                        consistency_candidate=0.04, consistency_threshold=0.10,
-                        consistency_ratio=3.0)
+                        consistency_thresholds=(0.125, 0.085))
 
 
 def side_groups(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:

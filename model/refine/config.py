@@ -29,13 +29,15 @@ class RefineConfig:
     # (as given or swapped) the current fit explains better (`model.refine.hypotheses`)
     swap_at: tuple[int, ...] = ()
     swap_min_views: int = 1  # ... in requests of at least this many fitted views
-    # consistency (`model.refine.hypotheses.leave_out_inconsistent`): a fitted view whose
-    # residuals' `consistency_quantile` (fraction of the view's size) after the shared fit
-    # exceeds `consistency_candidate` is left out and its camera fitted alone; it is
-    # inconsistent if its quantile then exceeds `consistency_threshold`
+    # consistency (`model.refine.consistency.leave_out_inconsistent`): each fitted view is held
+    # out (the body refitted to the other views, then the view's camera alone to it); a view
+    # whose held-out residuals' `consistency_quantile` (fraction of the view's size) exceeds
+    # its request's threshold is inconsistent and left out of the shared body
     consistency_quantile: float = 0.75
-    consistency_candidate: float = float("inf")
-    consistency_threshold: float = float("inf")
-    consistency_ratio: float = 0.0  # and each above this many times the request's median
+    # the thresholds of requests of `consistency_min_views`, one more, ... fitted views (the
+    # last for any more); (): no view is judged
+    consistency_thresholds: tuple[float, ...] = ()
     consistency_min_views: int = 3  # judged from this many fitted views in a request on
+    consistency_body_iterations: int = 2  # steps of the body without the held-out view
+    consistency_camera_iterations: int = 2  # steps of the held-out view's camera alone
     reject_iterations: int = 4  # steps of each of the two refits after a rejection

@@ -31,8 +31,9 @@ equations, and everything runs in float64, so a request's result does not depend
 others in its batch. A request whose objective did not fall keeps the network's estimate.
 
 Each step stays inside a trust region (`model.refine.solver`). Before the iterations of
-``swap_at`` each view's left/right sides are chosen by the fit, and after the fit the views the
-shared body does not explain are left out of it (`model.refine.hypotheses`).
+``swap_at`` each view's left/right sides are chosen by the fit (`model.refine.hypotheses`), and
+after the fit the views the other views' body does not explain are left out of it
+(`model.refine.consistency`).
 """
 
 import dataclasses
@@ -47,7 +48,8 @@ from model.body.smpl import SMPL
 from model.inference.choices import RefineReason
 from model.refine.body import KeypointBody
 from model.refine.config import RefineConfig
-from model.refine.hypotheses import choose_sides, leave_out_inconsistent
+from model.refine.consistency import leave_out_inconsistent
+from model.refine.hypotheses import choose_sides
 from model.refine.objective import Objective, median_error
 from model.refine.priors import joint_limit_bounds
 from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, Problem, State, residuals
@@ -318,7 +320,7 @@ class KeypointRefiner:
             state, damping = steps.state, steps.damping
         assert steps is not None
         bad, check, steps = leave_out_inconsistent(objective, steps, setup.fit, setup.free,
-                                                   cfg)
+                                                   cfg, self.sides)
         e2_before, prior_before = self._value(objective, zero)
         confident = (conf >= cfg.min_confidence) & setup.mask[..., None]
         swapped = (target != setup.problem.target).any(dim=-1).any(dim=-1) & setup.mask

@@ -59,7 +59,9 @@ def test_refinement_lowers_the_reprojection_error_it_reports(predictor: Predicto
     assert report is not None and report.iterations > 0 and len(report.views) == 3
     for view in report.views:
         assert view.num_keypoints >= 6
-        if view.applied:
+        # an inconsistent view's camera is fitted alone to the other views' body, which may
+        # explain it worse than the network's start did
+        if view.applied and view.consistent:
             assert view.error_after_px is not None and view.error_before_px is not None
             assert view.error_after_px <= view.error_before_px
     assert rec.network_estimate is not None

@@ -11,14 +11,13 @@ from model.body.joints import H36M_FLIP, H36M_JOINT_NAMES
 from model.body.smpl import SMPL
 from model.geometry.rotation import matrix_to_axis_angle
 from model.refine import KeypointRefiner, RefineConfig, Refinement
-from model.refine.hypotheses import choose_sides, inconsistent_views
+from model.refine.hypotheses import choose_sides
 from model.refine.residuals import Problem
 from tests.support.refine import F64, Scene, body_joints_mm, make_scene
 
 ARMS = ("shoulder", "elbow", "wrist")
 LEGS = ("hip", "knee", "ankle")
-CONSISTENCY: dict[str, Any] = {"consistency_candidate": 0.03, "consistency_threshold": 0.05,
-               "consistency_ratio": 2.0}
+CONSISTENCY: dict[str, Any] = {"consistency_thresholds": (0.05,)}
 
 
 def h36m_sides() -> tuple[torch.Tensor, torch.Tensor]:
@@ -128,13 +127,6 @@ def test_two_views_are_not_judged(body: SMPL) -> None:
     scene = make_scene(refiner, body, num_views=2, seed=24)
     out = refiner.refine(**scene.inputs(keypoints_2d=other_person(refiner, scene, 1)))
     assert bool(out.consistent.all())
-
-
-def test_inconsistent_views_leave_a_majority() -> None:
-    spread = torch.tensor([[0.01, 0.5, 0.4, 0.01], [0.01, 0.2, 0.01, 0.01]])
-    fit = torch.ones(2, 4, dtype=torch.bool)
-    out = inconsistent_views(spread, fit, 0.1, 2.0, 3)
-    assert out.tolist() == [[False, True, False, False], [False, True, False, False]]
 
 
 @pytest.mark.parametrize("config", [{"swap_at": (0,)}, CONSISTENCY])
