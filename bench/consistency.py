@@ -285,6 +285,33 @@ def _points(e2: torch.Tensor, weighted: torch.Tensor) -> list[float | None]:
     return [float(x) if bool(w) else None for x, w in zip(e2.sqrt(), weighted, strict=True)]
 
 
+def time_single_views(path: str, requests: int, views: int) -> dict[str, float]:
+    """Median ms of the network on `requests` requests of `views` views, one at a time: the
+    whole forward, its head alone (the backbone's features given), and the head on each view
+    alone (the single-view estimates, batched as `views` requests of one view)."""
+    import statistics
+
+    model, _ = load_model(CHECKPOINT)
+    model.eval()
+    dataset = open_dataset(path, model.config.image_size)
+    times: dict[str, list[float]] = {"forward_ms": [], "head_ms": [], "single_heads_ms": []}
+    with torch.no_grad():
+        for i in range(requests):
+            batch = collate_multiview([load_views(dataset, i, list(range(views)))])
+            start = time.perf_counter()
+            feats = model.features(batch.images, batch.view_mask)
+            model.decode(feats, batch.view_mask)
+            mid = time.perf_counter()
+            model.decode(feats, batch.view_mask)
+            head = time.perf_counter()
+            model.decode(feats[0][:, None], batch.view_mask[0][:, None])
+            end = time.perf_counter()
+            times["forward_ms"].append(1000 * (mid - start))
+            times["head_ms"].append(1000 * (head - mid))
+            times["single_heads_ms"].append(1000 * (end - head))
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", action="append", required=True, metavar="NAME=DIR")
@@ -292,10 +319,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--offset", type=int, default=7, help="the other person: sample i + P")
     parser.add_argument("--cache", type=Path, default=ROOT / "data" / "keypoint_cache")
     parser.add_argument("--max-samples", type=int, default=0)
+    parser.add_argument("--timing", type=int, default=0, metavar="N",
+                        help="only time the network's forward and single-view heads on N "
+                             "requests of --timing-views views of the first --data")
+    parser.add_argument("--timing-views", type=int, default=4)
     parser.add_argument("--out", type=Path, required=True, help="rows .json")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     torch.set_num_threads(1)
+    if args.timing:
+        timing = time_single_views(args.data[0].partition("=")[2], args.timing,
+                                   args.timing_views)
+        meta = {"cpu": cpu_name(), "torch": torch.__version__, "threads": 1,
+                "argv": list(argv or sys.argv[1:])}
+        args.out.write_text(json.dumps({"meta": meta, "timing": timing}, indent=1) + "\n")
+        print(json.dumps(timing, indent=1))
+        return 0
     rows = []
     for spec in args.data:
         name, _, path = spec.partition("=")

@@ -60,6 +60,8 @@ def relative(rows: list[dict[str, Any]], key: str) -> None:
 
 
 FEATURES = {
+    "logit: loo22_q75 + sv_loo_pa": ["loo22_q75", "sv_loo_pa"],
+    "logit: loo22_q75 + self4_q75": ["loo22_q75", "self4_q75"],
     "logit: loo44_q75 + sv_others_pa": ["loo44_q75", "sv_others_pa"],
     "logit: loo44_q75 + sv_loo_pa": ["loo44_q75", "sv_loo_pa"],
     "logit: loo44 q50/q75/q90 + sv pa/betas": ["loo44_q50", "loo44_q75", "loo44_q90",

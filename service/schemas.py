@@ -107,10 +107,11 @@ class ViewRefinementPublic(BaseModel):
         None, description="median reprojection error of those keypoints, network's estimate")
     error_after_px: float | None = Field(None, description="the same after refinement")
     consistent: bool = Field(
-        True, description="false when the shared body cannot explain this view's keypoints "
-                          "(another person, or keypoints far off): the view was left out of "
-                          "the shared fit and its camera fitted alone to the body; judged in "
-                          "requests of 3 or more fitted views, true otherwise")
+        True, description="false when the body fitted to the request's other views cannot "
+                          "explain this view's keypoints (another person, or keypoints far "
+                          "off): the view was left out of the shared fit and its camera "
+                          "fitted alone to the body; judged in requests of 3 or more fitted "
+                          "views, true otherwise; a weak signal (docs/service.md)")
 
 
 class RefinementPublic(BaseModel):

@@ -61,8 +61,9 @@ class ViewRefinement:
     num_keypoints: int  # confident keypoints used
     error_before_px: float | None  # median reprojection error of those, network's estimate
     error_after_px: float | None  # the same after refinement
-    consistent: bool = True  # False: the shared body cannot explain this view's keypoints (it
-    # was left out of the shared fit, its camera fitted alone); judged from 3 fitted views on
+    consistent: bool = True  # False: the body of the other views cannot explain this view's
+    # keypoints (it was left out of the shared fit, its camera fitted alone); judged from 3
+    # fitted views on (`model.refine.consistency`)
 
 
 @dataclass(frozen=True)

@@ -123,7 +123,7 @@ class ViewRefinement:
     keypoints: int  # confident keypoints the fit used
     error_before_px: float | None  # median reprojection error, network's estimate
     error_after_px: float | None  # the same after refinement
-    consistent: bool = True  # False: the shared body cannot explain this view's keypoints
+    consistent: bool = True  # False: the other views' body cannot explain this view's keypoints
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> ViewRefinement:
