@@ -55,7 +55,7 @@ from model.data.collate import collate_multiview  # noqa: E402
 from model.evaluation.evaluate import eval_plans  # noqa: E402
 from model.evaluation.metrics import pa_joint_errors_mm  # noqa: E402
 from model.evaluation.refinement import DetectorKeypointRefiner  # noqa: E402
-from model.refine.consistency import HeldOut, _one_view, _problem_rows, leave_one_out  # noqa: E402
+from model.refine.consistency import HeldOut, leave_one_out, one_view, problem_rows  # noqa: E402
 from model.refine.objective import Objective  # noqa: E402
 from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, State  # noqa: E402
 from model.refine.so3 import rotvec_to_matrix  # noqa: E402
@@ -84,7 +84,7 @@ def fit_alone(objective: Objective, state: State, judged: torch.Tensor,
     request, view = judged.nonzero(as_tuple=True)  # (R,), (R,)
     rows = request.shape[0]
     r = torch.arange(rows)
-    one = _one_view(_problem_rows(objective.problem, request), view)
+    one = one_view(problem_rows(objective.problem, request), view)
     start = State(state.d_pose[request], state.betas[request],
                   state.d_rot[request, view][:, None], state.d_t[request, view][:, None])
     weight = objective.weight[request, view][:, None]  # (R, 1, K)

@@ -42,12 +42,13 @@ def _rows(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return x[index]
 
 
-def _problem_rows(problem: Problem, index: torch.Tensor) -> Problem:
+def problem_rows(problem: Problem, index: torch.Tensor) -> Problem:
+    """The requests `index` (R,) of `problem` as R rows (a request may repeat)."""
     return Problem(**{f.name: _rows(getattr(problem, f.name), index)
                       for f in dataclasses.fields(problem)})
 
 
-def _one_view(problem: Problem, view: torch.Tensor) -> Problem:
+def one_view(problem: Problem, view: torch.Tensor) -> Problem:
     """The rows' problem with only view ``view[r]`` of row r (R rows of 1 view)."""
     r = torch.arange(view.shape[0])
     per_view = {"rot0", "t0", "focal", "center", "size", "target", "fit"}
@@ -78,7 +79,7 @@ def leave_one_out(objective: Objective, state: State, judged: torch.Tensor,
     b, v = judged.shape
     request, view = judged.nonzero(as_tuple=True)  # (R,), (R,)
     rows = request.shape[0]
-    problem = _problem_rows(objective.problem, request)
+    problem = problem_rows(objective.problem, request)
     held = torch.nn.functional.one_hot(view, v).bool() if rows else judged[:0]  # (R, V)
     weight = objective.weight[request]  # (R, V, K)
     others = Objective(objective.points, objective.config, problem,
@@ -91,7 +92,7 @@ def leave_one_out(objective: Objective, state: State, judged: torch.Tensor,
     steps = levenberg_marquardt(others, start, free[request] & ~cams, list(body_sigmas),
                                 torch.full((rows,), damping, dtype=torch.float64), max_step_rad)
     r = torch.arange(rows)
-    one = _one_view(problem, view)
+    one = one_view(problem, view)
     alone = State(steps.state.d_pose, steps.state.betas, steps.state.d_rot[r, view][:, None],
                   steps.state.d_t[r, view][:, None])
     w1 = weight[r, view][:, None]  # (R, 1, K)

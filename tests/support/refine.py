@@ -5,6 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from model.body.joints import H36M_FLIP, H36M_JOINT_NAMES
 from model.body.smpl import SMPL
 from model.data.anatomy import params_to_rotations
 from model.data.rig import look_at
@@ -103,3 +104,26 @@ def body_joints_mm(body: SMPL, betas: torch.Tensor, body_pose: torch.Tensor) -> 
     eye = torch.eye(3).expand(betas.shape[0], 3, 3)
     joints = body(betas.float(), body_pose.float(), eye).h36m_joints.double()
     return 1000.0 * (joints - joints[:, :1])
+
+
+ARMS = ("shoulder", "elbow", "wrist")
+LEGS = ("hip", "knee", "ankle")
+
+
+def h36m_sides() -> tuple[torch.Tensor, torch.Tensor]:
+    """(flip, groups) of the H36M-17 joints: arms 0, legs 1, the middle none."""
+    groups = []
+    for name in H36M_JOINT_NAMES:
+        part = name.removeprefix("left_").removeprefix("right_")
+        groups.append(0 if part in ARMS else 1 if part in LEGS else -1)
+    return torch.tensor(H36M_FLIP), torch.tensor(groups)
+
+
+def other_person(refiner: KeypointRefiner, scene: Scene, view: int) -> torch.Tensor:
+    """The keypoints with `view`'s replaced by another pose (SMPL's rest pose) seen there."""
+    rest = torch.eye(3, dtype=F64).expand(1, 23, 3, 3)
+    other = refiner.project(scene.betas, rest, scene.global_orient, scene.translation,
+                            scene.focal, scene.principal_point)
+    kp = scene.keypoints_2d.clone()
+    kp[0, view] = other[0, view]
+    return kp

@@ -7,8 +7,7 @@ import torch
 from model.body.smpl import SMPL
 from model.refine import KeypointRefiner, RefineConfig
 from model.refine.consistency import HeldOut, held_out_spread, leave_one_out, worst_over
-from tests.support.refine import F64, Scene, make_scene
-from tests.unit.refine.test_hypotheses import h36m_sides, other_person
+from tests.support.refine import F64, Scene, h36m_sides, make_scene, other_person
 
 
 def held_out_rows(refiner: KeypointRefiner, inputs: dict[str, Any]) -> HeldOut:

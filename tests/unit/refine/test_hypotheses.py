@@ -7,26 +7,14 @@ from typing import Any
 import pytest
 import torch
 
-from model.body.joints import H36M_FLIP, H36M_JOINT_NAMES
 from model.body.smpl import SMPL
 from model.geometry.rotation import matrix_to_axis_angle
 from model.refine import KeypointRefiner, RefineConfig, Refinement
 from model.refine.hypotheses import choose_sides
 from model.refine.residuals import Problem
-from tests.support.refine import F64, Scene, body_joints_mm, make_scene
+from tests.support.refine import F64, Scene, body_joints_mm, h36m_sides, make_scene, other_person
 
-ARMS = ("shoulder", "elbow", "wrist")
-LEGS = ("hip", "knee", "ankle")
 CONSISTENCY: dict[str, Any] = {"consistency_thresholds": (0.05,)}
-
-
-def h36m_sides() -> tuple[torch.Tensor, torch.Tensor]:
-    """(flip, groups) of the H36M-17 joints: arms 0, legs 1, the middle none."""
-    groups = []
-    for name in H36M_JOINT_NAMES:
-        part = name.removeprefix("left_").removeprefix("right_")
-        groups.append(0 if part in ARMS else 1 if part in LEGS else -1)
-    return torch.tensor(H36M_FLIP), torch.tensor(groups)
 
 
 def refiner_with(body: SMPL, **config: Any) -> KeypointRefiner:
@@ -89,16 +77,6 @@ def test_one_view_keeps_its_sides_below_swap_min_views(body: SMPL) -> None:
         **scene.inputs(keypoints_2d=kp)).sides_swapped.all())
     assert not bool(refiner_with(body, swap_at=(0,), swap_min_views=2).refine(
         **scene.inputs(keypoints_2d=kp)).sides_swapped.any())
-
-
-def other_person(refiner: KeypointRefiner, scene: Scene, view: int) -> torch.Tensor:
-    """The keypoints with `view`'s replaced by another pose (SMPL's rest pose) seen there."""
-    rest = torch.eye(3, dtype=F64).expand(1, 23, 3, 3)
-    other = refiner.project(scene.betas, rest, scene.global_orient, scene.translation,
-                            scene.focal, scene.principal_point)
-    kp = scene.keypoints_2d.clone()
-    kp[0, view] = other[0, view]
-    return kp
 
 
 def test_a_view_of_another_person_is_inconsistent_and_left_out(body: SMPL) -> None:
