@@ -22,7 +22,7 @@ into seconds by the machine's parallelism and the forecast's calibration. A requ
 then finish past `HEADROOM` x its remaining time is refused with 429 before it is decoded, its
 Retry-After the seconds until the work ahead has drained enough; the door refuses the same way
 before the body is read, with a typical request's plan (its event loop work, ``receiving``,
-included: the loop's CPU per view planned, `Admission._receiving`). The admitted work runs in
+included: the loop's CPU per view planned, `service.forecast.LoopMeter`). The admitted work runs in
 deadline order (`service.scheduling.DeadlinePool`, the batcher's FIFO queue), so what is
 admitted finishes.
 """
@@ -36,7 +36,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from service.errors import ServiceError
-from service.forecast import CostStage, Forecast, Path, Work, add, total
+from service.forecast import CostStage, Forecast, LoopMeter, Path, Work, add, total
 from service.metrics import Metrics
 from service.stages import Stage
 
@@ -45,7 +45,6 @@ DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at
 # runs on the event loop (receiving and parsing bodies, answering) and the batcher's wait.
 HEADROOM = 0.9
 MAX_RETRY_AFTER_S = 60
-LOOP_WINDOW_S = 0.05  # the event loop's CPU is learned over windows of this many CPU seconds
 
 
 class Expired(Exception):
@@ -143,7 +142,7 @@ class Admission:
         self.default_refine = False  # a request that does not say is refined (set at load)
         self._waiting: deque[_Waiter] = deque()  # FIFO at the door, bodies unread
         self._view_room = asyncio.Event()  # set whenever views in flight are released
-        self._loop_clock: tuple[float, int] | None = None  # (loop CPU s, views planned)
+        self.loop = LoopMeter()  # the event loop's CPU per view planned (``receiving``)
 
     # ---- the forecast ---------------------------------------------------------------------
 
@@ -368,7 +367,8 @@ class Admission:
         """Count `views` views of an admitted request on `path` and plan its work, before any
         is decoded: they wait while they would pass the views in flight (its deadline bounds
         the wait); 429 when the forecast says they cannot make it."""
-        self._receiving(views)  # the loop's work so far, this request's body included
+        if self.loop.sample(self.costs, views):  # this request's body parsed, included
+            self._show_costs()
         whole = self.costs.plan(path, views)  # the door's guesses learn it whole
         own: Work = {s: v for s, v in whole.items() if s != "receiving"}  # received: parsed
         while True:
@@ -391,22 +391,6 @@ class Admission:
         self._backlog()
         self._update()
         self._wake()  # the work ahead of the waiters is known better now
-
-    def _receiving(self, views: int) -> None:
-        """Learn the event loop's CPU seconds per view planned (``receiving``), over windows of
-        at least `LOOP_WINDOW_S` of its CPU (called on the loop, as each request is planned)."""
-        now = time.thread_time()
-        if self._loop_clock is None:
-            self._loop_clock = (now, 0)
-            return
-        start, planned = self._loop_clock
-        planned += views
-        if now - start >= LOOP_WINDOW_S:
-            self.costs.observe("receiving", now - start, planned)
-            self._show_costs()
-            self._loop_clock = (now, 0)
-        else:
-            self._loop_clock = (start, planned)
 
     def _update(self) -> None:
         self.metrics.inflight_requests.set(self.requests)

@@ -173,6 +173,31 @@ class Forecast:
         self._wall_s, self._ideal_s = ratio * PRIOR_S, PRIOR_S
 
 
+@dataclass
+class LoopMeter:
+    """The event loop's CPU seconds per view planned (the ``receiving`` stage: the connections,
+    the bodies and their multipart parsing, the answers sent), from the loop thread's own clock
+    over windows of at least `window_s` CPU seconds. Call `sample` on the loop as each request
+    is planned, with its views."""
+
+    window_s: float = 0.05
+    _start: tuple[float, int] | None = None  # (the loop's CPU seconds, views planned since)
+
+    def sample(self, costs: Costs, views: int) -> bool:
+        """Count `views`; at a window's end observe the stage into `costs` (then True)."""
+        now = time.thread_time()
+        if self._start is None:
+            self._start = (now, 0)
+            return False
+        start, planned = self._start[0], self._start[1] + views
+        if now - start < self.window_s:
+            self._start = (start, planned)
+            return False
+        costs.observe("receiving", now - start, planned)
+        self._start = (now, 0)
+        return True
+
+
 def _smooth(averages: dict[CostStage, float], stage: CostStage, value: float) -> None:
     old = averages.get(stage)
     averages[stage] = value if old is None else (1 - SMOOTHING) * old + SMOOTHING * value
