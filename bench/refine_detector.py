@@ -227,6 +227,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--views", type=int, nargs="+", default=[1, 2, 4, 8])
     parser.add_argument("--lever", action="append", default=[], metavar="NAME=JSON",
                         help="RefineConfig overrides (repeatable); none: the defaults only")
+    parser.add_argument("--base", choices=("defaults", "detector"), default="defaults",
+                        help="what the levers' overrides apply to: RefineConfig's defaults, or "
+                             "the Predictor's detector settings (detector_refine_config)")
     parser.add_argument("--cache", type=Path, default=ROOT / "data" / "keypoint_cache",
                         help="folder of the per-set keypoint caches")
     parser.add_argument("--max-samples", type=int, default=0)
@@ -273,6 +276,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         fit.KeypointRefiner._result = keep  # type: ignore[method-assign,assignment]
     levers = {"default": {}} if not args.lever else {
         k: json.loads(v) for k, _, v in (s.partition("=") for s in args.lever)}
+    if args.base == "detector":
+        from model.inference.refinement import detector_refine_config
+
+        base = dataclasses.asdict(detector_refine_config())
+        levers = {k: {**base, **v} for k, v in levers.items()}
     if args.timing:
         name, _, path = args.data[0].partition("=")
         timing = time_levers(path, levers, args.cache / f"{name}.pkl", args.timing,

@@ -37,7 +37,7 @@ from model.data.crop import CropTransform, apply_affine, denormalise_image, inve
 from model.geometry.camera import cam_crop_to_full, full_image_focal
 from model.geometry.rotation import matrix_to_axis_angle
 from model.inference.choices import should_refine
-from model.inference.locate import within_image
+from model.inference.locate import within_image, world_landmarks
 from model.training.sampling import MultiViewDataset, ViewPlan, load_views
 
 if TYPE_CHECKING:
@@ -273,7 +273,8 @@ def crop_keypoints(pose: "Pose", crop_matrix: torch.Tensor, zoom: float) -> "Vie
     return ViewKeypoints(
         points=full.numpy(), visibility=np.asarray(pose.visibility, dtype=np.float64),
         presence=np.asarray(pose.presence, dtype=np.float64), score=float(pose.score),
-        detector_score=None if pose.detector_score is None else float(pose.detector_score))
+        detector_score=None if pose.detector_score is None else float(pose.detector_score),
+        world=world_landmarks(pose))
 
 
 class DetectorKeypointRefiner:

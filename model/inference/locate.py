@@ -143,7 +143,16 @@ def keypoints_to_full(pose: Pose, sx: float, sy: float) -> ViewKeypoints:
         presence=np.asarray(pose.presence, dtype=np.float64),
         score=float(pose.score),
         detector_score=None if pose.detector_score is None else float(pose.detector_score),
+        world=world_landmarks(pose),
     )
+
+
+def world_landmarks(pose: Pose) -> np.ndarray | None:
+    """The keypoint model's world landmarks (K, 3) float64 metres, where it gives them (as
+    `model.keypoints.PoseResult.world_landmarks`), else None; their axes do not depend on the
+    image's scale, so a reduced decode or an upscaled crop keeps them."""
+    world = getattr(pose, "world_landmarks", None)
+    return None if world is None else np.asarray(world, dtype=np.float64)
 
 
 def box_to_full(box: Box, sx: float, sy: float, w: int | None = None, h: int | None = None

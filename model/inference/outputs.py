@@ -29,6 +29,9 @@ class ViewKeypoints:
     presence: np.ndarray  # (33,) in [0, 1): inside the image; 0 where the point is outside
     score: float  # the landmark model's pose flag in [0, 1]
     detector_score: float | None  # the person detector's score; None when a box was given
+    world: np.ndarray | None = None  # (33, 3) BlazePose's world landmarks, metres, origin
+    # between the hips, axes those of the image it read (x right, y down, z away from the
+    # camera); None where the keypoint model gives none. Not in the response.
 
 
 @dataclass

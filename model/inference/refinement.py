@@ -42,6 +42,23 @@ _SIDE_GROUPS = (("shoulder", "elbow", "wrist", "pinky", "index", "thumb"),
                 ("eye_inner", "eye", "eye_outer", "ear"))
 
 
+# The bones of the weak 3D term (`model.refine.world`): pairs of BlazePose points, each side's
+_WORLD_BONES = tuple(
+    (f"{side}_{a}", f"{side}_{b}") for side in ("left", "right")
+    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"),
+                 ("hip", "shoulder"), ("ankle", "foot_index"))
+) + (("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"))
+
+
+def world_bones(indices: Sequence[int]) -> torch.Tensor:
+    """(M, 2) the rows of the `_WORLD_BONES` whose two BlazePose points are among `indices`."""
+    from model.keypoints.joint_map import BLAZEPOSE_NAMES
+
+    rows = {BLAZEPOSE_NAMES[int(p)]: r for r, p in enumerate(indices)}
+    pairs = [(rows[a], rows[b]) for a, b in _WORLD_BONES if a in rows and b in rows]
+    return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
+
+
 def detector_refine_config() -> RefineConfig:
     """The fit's settings for BlazePose's keypoints (measured in `bench/results/refinement.md`,
     "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
@@ -111,14 +128,17 @@ class KeypointStage:
         if iterations is not None:
             config = dataclasses.replace(config, iterations=iterations)
         self.refiner = KeypointRefiner(body, regressor, config,
-                                       point_weights=weights.to(torch.float64), sides=sides)
+                                       point_weights=weights.to(torch.float64), sides=sides,
+                                       world_pairs=world_bones(indices))
 
     def targets(self, requests: Sequence[PreparedRequest], v_max: int
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, V, K, 2) points in full-image pixels and (B, V, K) confidences (0: none)."""
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, V, K, 2) points in full-image pixels, (B, V, K) confidences (0: none) and
+        (B, V, K, 3) the world landmarks, metres (NaN: none)."""
         k = len(self.indices)
         points = torch.zeros(len(requests), v_max, k, 2, dtype=torch.float64)
         confidence = torch.zeros(len(requests), v_max, k, dtype=torch.float64)
+        world = torch.full((len(requests), v_max, k, 3), float("nan"), dtype=torch.float64)
         for i, req in enumerate(requests):
             for j, view in enumerate(req.views):
                 seen = view.keypoints
@@ -127,17 +147,19 @@ class KeypointStage:
                 idx = self.indices.numpy()
                 points[i, j] = torch.from_numpy(seen.points[idx])
                 confidence[i, j] = torch.from_numpy(seen.visibility[idx] * seen.presence[idx])
-        return points, confidence
+                if seen.world is not None:
+                    world[i, j] = torch.from_numpy(np.asarray(seen.world, np.float64)[idx])
+        return points, confidence, world
 
     def refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,
                body_pose: torch.Tensor, global_orient: torch.Tensor, full_t: torch.Tensor,
                focal: torch.Tensor, image_size: torch.Tensor, box_size: torch.Tensor,
                view_mask: torch.Tensor) -> tuple[Refinement, list[RefinementReport]]:
         """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
-        points, confidence = self.targets(requests, int(view_mask.shape[1]))
+        points, confidence, world = self.targets(requests, int(view_mask.shape[1]))
         out = self.refiner.refine(
             betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,
-            points.to(betas), confidence.to(betas), box_size)
+            points.to(betas), confidence.to(betas), box_size, world.to(betas))
         reports = []
         for i, req in enumerate(requests):
             views = []

@@ -39,3 +39,6 @@ class RefineConfig:
     consistency_ratio: float = 0.0  # and each above this many times the request's median
     consistency_min_views: int = 3  # judged from this many fitted views in a request on
     reject_iterations: int = 4  # steps of each of the two refits after a rejection
+    # the weak 3D term (`model.refine.world`): bones along the keypoint model's own 3D points
+    world_weight: float = 0.0  # its weight relative to the data term (0: off)
+    world_scale: float = 0.3  # Geman-McClure scale of a bone's unit-direction error

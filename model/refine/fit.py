@@ -44,45 +44,17 @@ from typing import Any
 import torch
 
 from model.body.smpl import SMPL
-from model.inference.choices import RefineReason
 from model.refine.body import KeypointBody
 from model.refine.config import RefineConfig
-from model.refine.hypotheses import choose_sides, leave_out_inconsistent
+from model.refine.hypotheses import leave_out_inconsistent, side_swaps
 from model.refine.objective import Objective, median_error
 from model.refine.priors import joint_limit_bounds
 from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, Problem, State, residuals
+from model.refine.result import NOT_IMPROVED, REFINED, TOO_FEW_KEYPOINTS, Refinement
 from model.refine.solver import Steps, levenberg_marquardt
+from model.refine.world import WorldTargets, world_targets
 
-# The fit's reasons (of `model.inference.choices.RefineReason`, the one list of them)
-REFINED: RefineReason = "refined"  # the view's camera (and the shared body) were refined
-TOO_FEW_KEYPOINTS: RefineReason = "too_few_keypoints"  # the view kept the network's camera
-NOT_IMPROVED: RefineReason = "not_improved"  # the objective did not fall: the estimate was kept
-
-
-@dataclass(frozen=True)
-class Refinement:
-    """The refined estimate of a batch of requests (padded like the input) and diagnostics.
-
-    Frames as the module docstring; entries at padded views are the input's.
-    """
-
-    betas: torch.Tensor  # (B, 10)
-    body_pose: torch.Tensor  # (B, 23, 3, 3) local rotations
-    global_orient: torch.Tensor  # (B, V, 3, 3) root orientation R_v in each camera
-    translation: torch.Tensor  # (B, V, 3) t_v, metres: X_cam = R_v (X - J0) + J0 + t_v
-    body_applied: torch.Tensor  # (B,) bool: betas and body_pose were changed
-    view_applied: torch.Tensor  # (B, V) bool: the view's camera was changed
-    num_keypoints: torch.Tensor  # (B, V) int64 confident keypoints of the view
-    error_before_px: torch.Tensor  # (B, V) median reprojection error of those, px (NaN: none)
-    error_after_px: torch.Tensor  # (B, V) the same for the result
-    loss_before: torch.Tensor  # (B,) objective at the network's estimate
-    loss_after: torch.Tensor  # (B,) objective at the fit's end (before any revert)
-    consistent: torch.Tensor  # (B, V) bool: the shared body explains the view's keypoints
-    sides_swapped: torch.Tensor  # (B, V) bool: some side group's keypoints were swapped
-    reasons: tuple[tuple[RefineReason, ...], ...]  # per request, per real view: REFINED, ...
-    iterations: int  # Levenberg-Marquardt iterations run
-    time_ms: float  # wall time of the whole call
-
+__all__ = ["NOT_IMPROVED", "REFINED", "TOO_FEW_KEYPOINTS", "KeypointRefiner", "Refinement"]
 
 @dataclass(frozen=True)
 class _Setup:
@@ -95,6 +67,7 @@ class _Setup:
     free: torch.Tensor  # (B, P) bool parameters that may move
     problem: Problem
     objective: Objective
+    world: torch.Tensor | None  # (B, V, K, 3) the views' 3D points (the 3D term's), or None
 
 
 @dataclass(frozen=True)
@@ -126,12 +99,15 @@ class KeypointRefiner:
         sides: ``(flip, groups)``, each (K,) int: the index of each point's left/right mirror
             and the side group it goes with (-1: none), for `RefineConfig.swap_at`
             (`model.refine.hypotheses`); None: the sides are taken as given.
+        world_pairs: (M, 2) int rows (a, b) of the bones of the weak 3D term
+            (`model.refine.world`, `RefineConfig.world_weight`); None: no 3D term.
     """
 
     def __init__(self, body: SMPL, regressor: torch.Tensor,
                  config: RefineConfig | None = None,
                  point_weights: torch.Tensor | None = None,
-                 sides: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
+                 sides: tuple[torch.Tensor, torch.Tensor] | None = None,
+                 world_pairs: torch.Tensor | None = None) -> None:
         self.config = config or RefineConfig()
         self.points = KeypointBody(body, regressor)
         k = int(regressor.shape[0])
@@ -139,6 +115,7 @@ class KeypointRefiner:
                               else point_weights.detach().to("cpu", torch.float64).reshape(k))
         self.sides = None if sides is None else (sides[0].to(torch.int64).reshape(k),
                                                  sides[1].to(torch.int64).reshape(k))
+        self.world_pairs = None if world_pairs is None else world_pairs.to(torch.int64)
         self.limit_lo, self.limit_hi = joint_limit_bounds()
 
     @property
@@ -185,6 +162,7 @@ class KeypointRefiner:
         keypoints_2d: torch.Tensor,
         confidence: torch.Tensor,
         box_size: torch.Tensor | None = None,
+        world: torch.Tensor | None = None,
     ) -> Refinement:
         """Refine a batch of requests.
 
@@ -200,6 +178,8 @@ class KeypointRefiner:
             confidence: (B, V, K) in [0, 1]; 0 = missing.
             box_size: (B, V) the person's size in pixels (e.g. the crop box side) that
                 normalises the residuals; None takes the extent of the confident keypoints.
+            world: (B, V, K, 3) each view's 3D points in the target order, camera axes
+                (non-finite: none), for the weak 3D term; None: none.
 
         Returns:
             `Refinement`, in the dtype and on the device of `betas` (the fit itself runs in
@@ -215,7 +195,8 @@ class KeypointRefiner:
             out = self._refine(cpu(betas), cpu(body_pose), cpu(global_orient),
                                cpu(translation), cpu(focal), cpu(principal_point),
                                view_mask.detach().to("cpu", torch.bool), cpu(keypoints_2d),
-                               cpu(confidence), None if box_size is None else cpu(box_size))
+                               cpu(confidence), None if box_size is None else cpu(box_size),
+                               None if world is None else cpu(world))
         changes: dict[str, Any] = {"time_ms": 1000.0 * (time.perf_counter() - start)}
         for f in dataclasses.fields(out):
             value = getattr(out, f.name)
@@ -227,7 +208,8 @@ class KeypointRefiner:
                 global_orient: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
                 principal_point: torch.Tensor, view_mask: torch.Tensor,
                 keypoints_2d: torch.Tensor, confidence: torch.Tensor,
-                box_size: torch.Tensor | None) -> Refinement:
+                box_size: torch.Tensor | None, world: torch.Tensor | None = None
+                ) -> Refinement:
         b, v = view_mask.shape
         k = self.num_points
         if keypoints_2d.shape != (b, v, k, 2) or confidence.shape != (b, v, k):
@@ -236,6 +218,11 @@ class KeypointRefiner:
                              f"{tuple(confidence.shape)}")
         setup = self._setup(betas, body_pose, global_orient, translation, focal,
                             principal_point, view_mask, keypoints_2d, confidence, box_size)
+        if world is not None and self.world_pairs is not None and self.config.world_weight > 0:
+            setup = dataclasses.replace(setup, world=torch.where(
+                setup.mask[..., None, None], world, math.nan))
+            setup = dataclasses.replace(setup, objective=setup.objective.with_world(
+                self._world(setup, setup.conf, setup.world)))
         solved = self._solve(setup)
         return self._result(setup, solved, global_orient, translation)
 
@@ -282,7 +269,7 @@ class KeypointRefiner:
                           fit[..., None].expand(b, v, NUM_VIEW_PARAMS).flatten(1)], dim=1)
         objective = Objective(self.points, cfg, problem, weight, betas0,
                               (self.limit_lo, self.limit_hi))
-        return _Setup(mask, conf, num_kp, fit, free, problem, objective)
+        return _Setup(mask, conf, num_kp, fit, free, problem, objective, None)
 
     def _weights(self, conf: torch.Tensor, fit: torch.Tensor) -> torch.Tensor:
         """(B, V, K) data weights: confidence x point weight of the confident points of the
@@ -291,6 +278,16 @@ class KeypointRefiner:
         weight = (conf ** self.config.confidence_power * confident * fit[..., None]
                   * self.point_weights)  # (B, V, K)
         return weight / weight.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+
+    def _world(self, setup: _Setup, conf: torch.Tensor, world: torch.Tensor | None
+               ) -> WorldTargets | None:
+        """The weak 3D term of the confident points `conf` of the fitted views, or None."""
+        if world is None or self.world_pairs is None:
+            return None
+        cfg = self.config
+        confident = (conf >= cfg.min_confidence) & setup.fit[..., None]
+        return world_targets(world, conf, confident, self.world_pairs, cfg.world_weight,
+                             cfg.world_scale)
 
     def _solve(self, setup: _Setup) -> _Solved:
         """Levenberg-Marquardt from the network's estimate (the zero state), IRLS at a robust
@@ -340,14 +337,19 @@ class KeypointRefiner:
         problem = setup.problem
         projected = (residuals(self.points, problem, state) * problem.size[..., None, None]
                      + problem.target)
-        target, conf = choose_sides(problem.target, setup.conf, projected, problem,
-                                    self.point_weights, *self.sides, sigma)
+        flip = self.sides[0]
+        swap = side_swaps(problem.target, setup.conf, projected, problem, self.point_weights,
+                          *self.sides, sigma)
         # the sides of a request with too few fitted views are taken as given
-        given = setup.fit.sum(dim=1) < self.config.swap_min_views  # (B,)
-        target = torch.where(given[:, None, None, None], problem.target, target)
-        conf = torch.where(given[:, None, None], setup.conf, conf)
-        return target, conf, setup.objective.with_parts(
+        swap &= (setup.fit.sum(dim=1) >= self.config.swap_min_views)[:, None, None]
+        target = torch.where(swap[..., None], problem.target[:, :, flip], problem.target)
+        conf = torch.where(swap, setup.conf[:, :, flip], setup.conf)
+        objective = setup.objective.with_parts(
             dataclasses.replace(problem, target=target), self._weights(conf, problem.fit))
+        if setup.world is not None:  # the 3D points' sides go with the 2D points'
+            world = torch.where(swap[..., None], setup.world[:, :, flip], setup.world)
+            objective = objective.with_world(self._world(setup, conf, world))
+        return target, conf, objective
 
     def _result(self, setup: _Setup, solved: _Solved, global_orient: torch.Tensor,
                 translation: torch.Tensor) -> Refinement:

@@ -43,14 +43,23 @@ def choose_sides(target0: torch.Tensor, conf0: torch.Tensor, projected: torch.Te
     Returns:
         (B, V, K, 2) targets and (B, V, K) confidences, each view's groups as chosen.
     """
+    swap = side_swaps(target0, conf0, projected, problem, point_weights, flip, groups, sigma)
+    return (torch.where(swap[..., None], target0[:, :, flip], target0),
+            torch.where(swap, conf0[:, :, flip], conf0))
+
+
+def side_swaps(target0: torch.Tensor, conf0: torch.Tensor, projected: torch.Tensor,
+               problem: Problem, point_weights: torch.Tensor, flip: torch.Tensor,
+               groups: torch.Tensor, sigma: float) -> torch.Tensor:
+    """(B, V, K) bool: the points `choose_sides` takes from their mirror (arguments as
+    there)."""
     size = problem.size[..., None]  # (B, V, 1)
 
     def cost(target: torch.Tensor, conf: torch.Tensor) -> torch.Tensor:
         e2 = ((projected - target) / size[..., None]).square().sum(dim=-1)  # (B, V, K)
         return conf * point_weights * geman_mcclure(e2, sigma)
 
-    target1, conf1 = target0[:, :, flip], conf0[:, :, flip]
-    kept, crossed = cost(target0, conf0), cost(target1, conf1)
+    kept, crossed = cost(target0, conf0), cost(target0[:, :, flip], conf0[:, :, flip])
     swap = torch.zeros_like(conf0, dtype=torch.bool)
     for g in sorted(set(groups.tolist())):
         if g < 0:
@@ -58,7 +67,7 @@ def choose_sides(target0: torch.Tensor, conf0: torch.Tensor, projected: torch.Te
         member = groups == g
         better = crossed[..., member].sum(dim=-1) < kept[..., member].sum(dim=-1)  # (B, V)
         swap |= better[..., None] & member
-    return (torch.where(swap[..., None], target1, target0), torch.where(swap, conf1, conf0))
+    return swap
 
 
 def inconsistent_views(spread: torch.Tensor, fit: torch.Tensor, threshold: float,

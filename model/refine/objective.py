@@ -5,7 +5,11 @@ network's betas, the priors' constant diagonal) and gives, for a `State`, the sq
 residuals, the prior terms and the IRLS-weighted Gauss-Newton system (halved):
 
     E = sum_v mean_k c_vk rho(|x_vk - x^_vk|^2 / s_v^2)  + priors       (see `model.refine.fit`)
+        [+ E_world, the weak 3D term of `model.refine.world`, where it is given]
     H = J^T W J + prior Hessian,  g = J^T W r + prior gradient,  W = c rho'(e2)
+
+The prior terms of a state (`LinearSystem.prior`) include the 3D term: it is at a fixed robust
+scale, like the priors, while the data term's scale falls over the iterations.
 
 Everything is float64 on the CPU; every term is per request, so a request's system does not
 depend on the others in its batch.
@@ -25,10 +29,11 @@ from model.refine.residuals import (
     Problem,
     Rotations,
     State,
-    linearise,
-    residuals,
+    linearise_all,
+    residuals_and_points,
     rotations,
 )
+from model.refine.world import WorldTargets, world_linearised, world_value
 
 
 def geman_mcclure(e2: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -65,11 +70,14 @@ class Objective:
         weight: (B, V, K) per-view normalised data weights (confidence x point weight).
         betas0: (B, 10) the network's betas, anchor of the betas-change prior.
         limits: (lo, hi) joint-limit bounds (`model.refine.priors.joint_limit_bounds`).
+        world: the weak 3D term, or None.
     """
 
     def __init__(self, points: KeypointBody, config: RefineConfig, problem: Problem,
                  weight: torch.Tensor, betas0: torch.Tensor,
-                 limits: tuple[torch.Tensor, torch.Tensor]) -> None:
+                 limits: tuple[torch.Tensor, torch.Tensor],
+                 world: WorldTargets | None = None) -> None:
+        self.world = world
         self.points = points
         self.config = config
         self.problem = problem
@@ -81,10 +89,19 @@ class Objective:
 
     def with_parts(self, problem: Problem | None = None, weight: torch.Tensor | None = None
                    ) -> "Objective":
-        """The same objective with another problem (e.g. other targets) or data weights."""
+        """The same objective with another problem (e.g. other targets) or data weights (the
+        3D term then counts at the views with data weight only)."""
+        world = self.world
+        if world is not None and weight is not None:
+            world = world.masked(weight.sum(dim=-1) > 0)
         return Objective(self.points, self.config, problem or self.problem,
                          self.weight if weight is None else weight, self.betas0,
-                         (self.limit_lo, self.limit_hi))
+                         (self.limit_lo, self.limit_hi), world)
+
+    def with_world(self, world: WorldTargets | None) -> "Objective":
+        """The same objective with another 3D term."""
+        return Objective(self.points, self.config, self.problem, self.weight, self.betas0,
+                         (self.limit_lo, self.limit_hi), world)
 
     def data(self, e2: torch.Tensor, sigma: float) -> torch.Tensor:
         """The data term (B,) of squared residuals `e2` at robust scale `sigma`."""
@@ -96,13 +113,20 @@ class Objective:
         rots = rotations(self.problem, state)
         prior = self.prior(state, rots)
         if sigma is None:
-            e2 = residuals(self.points, self.problem, state, rots).square().sum(dim=-1)
-            return LinearSystem(e2, prior, None, None)
-        res, j_body, j_cam = linearise(self.points, self.problem, state, rots)
-        e2 = res.square().sum(dim=-1)
+            res, x = residuals_and_points(self.points, self.problem, state, rots)
+            if self.world is not None:
+                prior = prior + world_value(self.world, x, rots.global_orient)
+            return LinearSystem(res.square().sum(dim=-1), prior, None, None)
+        lin = linearise_all(self.points, self.problem, state, rots)
+        e2 = lin.res.square().sum(dim=-1)
         s2 = sigma * sigma
         w = self.weight * (s2 / (s2 + e2)).square()  # IRLS: d rho / d e2 = s^4 / (s^2 + e2)^2
-        hess, grad = normal_equations(j_body, j_cam, res, w)
+        hess, grad = normal_equations(lin.j_body, lin.j_cam, lin.res, w)
+        if self.world is not None:
+            prior = prior + world_value(self.world, lin.x, rots.global_orient)
+            h3, g3 = normal_equations(*world_linearised(
+                self.world, lin.x, lin.dx, rots.global_orient, rots.orient_jacobian))
+            hess, grad = hess + h3, grad + g3
         self._add_prior(hess, grad, state, rots)
         return LinearSystem(e2, prior, hess, grad)
 
@@ -157,7 +181,8 @@ class Objective:
 
 def normal_equations(j_body: torch.Tensor, j_cam: torch.Tensor, res: torch.Tensor,
                      w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``J^T W J`` (B, P, P) and ``J^T W r`` (B, P) of the data term (halved).
+    """``J^T W J`` (B, P, P) and ``J^T W r`` (B, P) of the data term (halved): residuals
+    `res` (B, V, K, D) of D components, `w` (B, V, K) a weight per point.
 
     Each view's rows touch the body and that view's camera only: its (79 + 6)^2 block
     is formed once and scattered into the body, cross and camera blocks.
@@ -165,7 +190,7 @@ def normal_equations(j_body: torch.Tensor, j_cam: torch.Tensor, res: torch.Tenso
     b, v = w.shape[:2]
     nb, nc = NUM_BODY_PARAMS, NUM_VIEW_PARAMS
     jac = torch.cat([j_body, j_cam], dim=-1).flatten(2, 3)  # (B, V, 2K, 85)
-    wjac = jac * w.repeat_interleave(2, dim=-1)[..., None]
+    wjac = jac * w.repeat_interleave(res.shape[-1], dim=-1)[..., None]
     h = wjac.transpose(-1, -2) @ jac  # (B, V, 85, 85)
     g = (wjac.transpose(-1, -2) @ res.flatten(2)[..., None])[..., 0]  # (B, V, 85)
     eye = torch.eye(v, dtype=h.dtype)

@@ -96,13 +96,31 @@ def rotations(problem: Problem, state: State) -> Rotations:
                      jr_rot.transpose(-1, -2))
 
 
+@dataclass(frozen=True)
+class Linearised:
+    """The residuals at a state and their Jacobians, with the body's points."""
+
+    res: torch.Tensor  # (B, V, K, 2) normalised reprojection residuals
+    j_body: torch.Tensor  # (B, V, K, 2, 79) d res / d (d_pose, betas)
+    j_cam: torch.Tensor  # (B, V, K, 2, 6) d res / d (d_rot, d_t) of the view's own camera
+    x: torch.Tensor  # (B, K, 3) the body's points, model frame (global_orient = I), metres
+    dx: torch.Tensor  # (B, K, 3, 79) d x / d (d_pose, betas)
+
+
 def residuals(points: KeypointBody, problem: Problem, state: State,
               rots: Rotations | None = None) -> torch.Tensor:
     """Normalised reprojection residuals ``(x_proj - x_target) / s``, (B, V, K, 2).
 
     `rots` is ``rotations(problem, state)`` when the caller has it already.
     """
-    return _residuals(points, problem, state, rots, jacobian=False)[0]
+    return residuals_and_points(points, problem, state, rots)[0]
+
+
+def residuals_and_points(points: KeypointBody, problem: Problem, state: State,
+                         rots: Rotations | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The residuals (as `residuals`) and the body's points (B, K, 3), model frame."""
+    out = _residuals(points, problem, state, rots, jacobian=False)
+    return out.res, out.x
 
 
 def linearise(points: KeypointBody, problem: Problem, state: State,
@@ -114,12 +132,18 @@ def linearise(points: KeypointBody, problem: Problem, state: State,
         residuals (B, V, K, 2), d/d(d_pose, betas) (B, V, K, 2, 79) and d/d(d_rot, d_t) of
         the view's own camera (B, V, K, 2, 6).
     """
+    out = linearise_all(points, problem, state, rots)
+    return out.res, out.j_body, out.j_cam
+
+
+def linearise_all(points: KeypointBody, problem: Problem, state: State,
+                  rots: Rotations | None = None) -> Linearised:
+    """`linearise` with the body's points and their own Jacobian (for `model.refine.world`)."""
     return _residuals(points, problem, state, rots, jacobian=True)
 
 
 def _residuals(points: KeypointBody, problem: Problem, state: State,
-               rots: Rotations | None, jacobian: bool
-               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+               rots: Rotations | None, jacobian: bool) -> Linearised:
     b = state.betas.shape[0]
     rots = rotations(problem, state) if rots is None else rots
     pose = rots.body_pose
@@ -139,7 +163,7 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
     s = problem.size[..., None, None]
     res = (f * cam[..., :2] / z + problem.center[:, :, None] - problem.target) / s
     if not jacobian:
-        return res, res, res  # the Jacobians are not asked for: placeholders
+        return Linearised(res, res, res, x, x)  # the Jacobians are not asked for: placeholders
 
     # d res / d X_cam = f / (s z) [[1, 0, -X/z], [0, 1, -Y/z]]   (B, V, K, 2, 3)
     scale = (f / (s * z))[..., None]  # (B, V, K, 1, 1)
@@ -172,4 +196,5 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
     d_transl[..., 1, 1] = shift[..., 0]
     d_transl[..., :, 2] = transl  # d t / d d_z = t
     j_cam = proj @ torch.cat([dx_rot, d_transl[:, :, None].expand_as(dx_rot)], dim=-1)
-    return res, torch.cat([j_pose, j_betas], dim=-1), j_cam
+    dx = torch.cat([dx_pose.permute(0, 1, 3, 2, 4).flatten(-2), dx_betas], dim=-1)
+    return Linearised(res, torch.cat([j_pose, j_betas], dim=-1), j_cam, x, dx)

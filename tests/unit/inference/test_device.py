@@ -248,7 +248,7 @@ def test_the_refiner_answers_on_its_input_device(demo: Predictor) -> None:
     args = (torch.zeros(b, 10), torch.eye(3).expand(b, 23, 3, 3),
             torch.eye(3).expand(b, v, 3, 3), torch.tensor([[[0.0, 0.2, 8.0]] * v]),
             torch.full((b, v), 1500.0), torch.full((b, v, 2), 320.0))
-    points, confidence = cpu.refiner.targets(request, v)
+    points, confidence, _ = cpu.refiner.targets(request, v)
     with simulated_device() as device:
         stage = KeypointStage(body.to(device))
         refiner = stage.refiner

@@ -1,0 +1,92 @@
+"""The weak 3D term: its closed-form Jacobian against autograd, and what it pulls."""
+
+import pytest
+import torch
+
+from model.body.smpl import SMPL
+from model.refine.body import KeypointBody
+from model.refine.residuals import (
+    NUM_BODY_PARAMS,
+    NUM_VIEW_PARAMS,
+    Problem,
+    State,
+    linearise_all,
+    rotations,
+)
+from model.refine.so3 import rotvec_to_matrix
+from model.refine.world import world_linearised, world_residuals, world_targets, world_value
+
+F64 = torch.float64
+PAIRS = torch.tensor([[0, 1], [1, 2], [4, 5], [11, 14], [14, 15], [3, 6]])
+
+
+def _scene(b: int, v: int, seed: int) -> tuple[Problem, State]:
+    g = torch.Generator().manual_seed(seed)
+
+    def rand(*shape: int, scale: float = 1.0) -> torch.Tensor:
+        return scale * torch.randn(*shape, generator=g, dtype=F64)
+
+    problem = Problem(
+        pose0=rotvec_to_matrix(rand(b, 23, 3, scale=0.3)), rot0=rotvec_to_matrix(rand(b, v, 3)),
+        t0=torch.cat([rand(b, v, 2, scale=0.2), 8.0 + rand(b, v, 1).abs()], dim=-1),
+        focal=torch.full((b, v), 1000.0, dtype=F64), center=torch.zeros(b, v, 2, dtype=F64),
+        size=torch.full((b, v), 300.0, dtype=F64), target=torch.zeros(b, v, 17, 2, dtype=F64),
+        fit=torch.ones(b, v, dtype=F64),
+    )  # fmt: skip
+    state = State(rand(b, 23, 3, scale=0.2), rand(b, 10), rand(b, v, 3, scale=0.2),
+                  rand(b, v, 3, scale=0.1))
+    return problem, state
+
+
+# torch's forward-mode vmap scripts a helper and warns that torch.jit.script is deprecated
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
+def test_world_jacobian_matches_autograd(body: SMPL) -> None:
+    points = KeypointBody(body, body.h36m_regressor)
+    b, v = 2, 3
+    problem, state = _scene(b, v, seed=3)
+    g = torch.Generator().manual_seed(4)
+    world = torch.randn(b, v, 17, 3, generator=g, dtype=F64)
+    conf = torch.rand(b, v, 17, generator=g, dtype=F64)
+    targets = world_targets(world, conf, conf > 0.2, PAIRS, 0.5, 0.3)
+
+    def res(s: State) -> torch.Tensor:
+        lin = linearise_all(points, problem, s)
+        return world_residuals(targets, lin.x, rotations(problem, s).global_orient)[0]
+
+    rots = rotations(problem, state)
+    lin = linearise_all(points, problem, state, rots)
+    j_body, j_cam, r, _ = world_linearised(targets, lin.x, lin.dx, rots.global_orient,
+                                           rots.orient_jacobian)
+    torch.testing.assert_close(r, res(state))
+
+    def f(delta: torch.Tensor) -> torch.Tensor:  # the same delta for every request
+        return res(state.step(delta.expand(b, -1)))
+
+    p = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * v
+    jac = torch.autograd.functional.jacobian(f, torch.zeros(p, dtype=F64), vectorize=True,
+                                             strategy="forward-mode")  # (B, V, M, 3, P)
+    torch.testing.assert_close(j_body, jac[..., :NUM_BODY_PARAMS], rtol=1e-7, atol=1e-10)
+    for view in range(v):
+        lo = NUM_BODY_PARAMS + NUM_VIEW_PARAMS * view
+        torch.testing.assert_close(j_cam[:, view], jac[:, view, ..., lo:lo + NUM_VIEW_PARAMS],
+                                   rtol=1e-7, atol=1e-10)
+
+
+def test_world_term_is_zero_at_its_own_bones_and_scale_free(body: SMPL) -> None:
+    points = KeypointBody(body, body.h36m_regressor)
+    problem, state = _scene(1, 2, seed=5)
+    rots = rotations(problem, state)
+    x = linearise_all(points, problem, state, rots).x
+    seen = torch.einsum("bvrc,bkc->bvkr", rots.global_orient, x)  # each camera's axes
+    conf = torch.ones(1, 2, 17, dtype=F64)
+    for scale in (1.0, 0.7):  # the landmarks' scale does not enter
+        targets = world_targets(scale * seen + 0.3, conf, conf > 0, PAIRS, 1.0, 0.3)
+        assert float(world_value(targets, x, rots.global_orient).abs().max()) < 1e-20
+    turned = torch.einsum("rc,bvkc->bvkr", rotvec_to_matrix(torch.tensor([0.3, 0.0, 0.0],
+                                                                         dtype=F64)), seen)
+    targets = world_targets(turned, conf, conf > 0, PAIRS, 1.0, 0.3)
+    assert float(world_value(targets, x, rots.global_orient).min()) > 1e-3
+    # a view without confident points has no term
+    none = world_targets(turned, conf, torch.zeros_like(conf, dtype=torch.bool), PAIRS, 1.0,
+                         0.3)
+    assert float(none.weight.abs().max()) == 0.0
