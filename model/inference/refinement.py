@@ -50,13 +50,16 @@ _WORLD_BONES = tuple(
 ) + (("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"))
 
 
-def world_bones(indices: Sequence[int]) -> torch.Tensor:
-    """(M, 2) the rows of the `_WORLD_BONES` whose two BlazePose points are among `indices`."""
+def world_bones(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(M, 2) the rows of the `_WORLD_BONES` whose two BlazePose points are among `indices`,
+    and (M,) bool the torso's (hip to shoulder), for `model.refine.KeypointRefiner`."""
     from model.keypoints.joint_map import BLAZEPOSE_NAMES
 
     rows = {BLAZEPOSE_NAMES[int(p)]: r for r, p in enumerate(indices)}
-    pairs = [(rows[a], rows[b]) for a, b in _WORLD_BONES if a in rows and b in rows]
-    return torch.tensor(pairs, dtype=torch.int64).reshape(-1, 2)
+    bones = [(a, b) for a, b in _WORLD_BONES if a in rows and b in rows]
+    pairs = torch.tensor([(rows[a], rows[b]) for a, b in bones], dtype=torch.int64)
+    torso = torch.tensor([a.endswith("hip") and b.endswith("shoulder") for a, b in bones])
+    return pairs.reshape(-1, 2), torso
 
 
 def detector_refine_config() -> RefineConfig:

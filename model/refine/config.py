@@ -42,3 +42,4 @@ class RefineConfig:
     # the weak 3D term (`model.refine.world`): bones along the keypoint model's own 3D points
     world_weight: float = 0.0  # its weight relative to the data term (0: off)
     world_scale: float = 0.3  # Geman-McClure scale of a bone's unit-direction error
+    upright_weight: float = 0.0  # the torso upright in each image (x of its unit bones; 0: off)

@@ -99,15 +99,16 @@ class KeypointRefiner:
         sides: ``(flip, groups)``, each (K,) int: the index of each point's left/right mirror
             and the side group it goes with (-1: none), for `RefineConfig.swap_at`
             (`model.refine.hypotheses`); None: the sides are taken as given.
-        world_pairs: (M, 2) int rows (a, b) of the bones of the weak 3D term
-            (`model.refine.world`, `RefineConfig.world_weight`); None: no 3D term.
+        world_pairs: ``(pairs, torso)``: (M, 2) int rows (a, b) of the bones of the weak 3D
+            term and (M,) bool those of the torso, for the upright prior (`model.refine.world`,
+            `RefineConfig.world_weight`, ``upright_weight``); None: neither.
     """
 
     def __init__(self, body: SMPL, regressor: torch.Tensor,
                  config: RefineConfig | None = None,
                  point_weights: torch.Tensor | None = None,
                  sides: tuple[torch.Tensor, torch.Tensor] | None = None,
-                 world_pairs: torch.Tensor | None = None) -> None:
+                 world_pairs: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         self.config = config or RefineConfig()
         self.points = KeypointBody(body, regressor)
         k = int(regressor.shape[0])
@@ -115,7 +116,8 @@ class KeypointRefiner:
                               else point_weights.detach().to("cpu", torch.float64).reshape(k))
         self.sides = None if sides is None else (sides[0].to(torch.int64).reshape(k),
                                                  sides[1].to(torch.int64).reshape(k))
-        self.world_pairs = None if world_pairs is None else world_pairs.to(torch.int64)
+        self.world_pairs = None if world_pairs is None else (world_pairs[0].to(torch.int64),
+                                                             world_pairs[1].to(torch.bool))
         self.limit_lo, self.limit_hi = joint_limit_bounds()
 
     @property
@@ -218,11 +220,14 @@ class KeypointRefiner:
                              f"{tuple(confidence.shape)}")
         setup = self._setup(betas, body_pose, global_orient, translation, focal,
                             principal_point, view_mask, keypoints_2d, confidence, box_size)
-        if world is not None and self.world_pairs is not None and self.config.world_weight > 0:
-            setup = dataclasses.replace(setup, world=torch.where(
-                setup.mask[..., None, None], world, math.nan))
-            setup = dataclasses.replace(setup, objective=setup.objective.with_world(
-                self._world(setup, setup.conf, setup.world)))
+        cfg = self.config
+        if self.world_pairs is not None and (cfg.world_weight > 0 and world is not None
+                                             or cfg.upright_weight > 0):  # the 3D terms
+            seen = world if world is not None and cfg.world_weight > 0 else math.nan
+            world = torch.where(setup.mask[..., None, None], seen,
+                                torch.full((b, v, k, 3), math.nan, dtype=torch.float64))
+            setup = dataclasses.replace(setup, world=world, objective=setup.objective.with_world(
+                self._world(setup, setup.conf, world)))
         solved = self._solve(setup)
         return self._result(setup, solved, global_orient, translation)
 
@@ -279,15 +284,13 @@ class KeypointRefiner:
                   * self.point_weights)  # (B, V, K)
         return weight / weight.sum(dim=-1, keepdim=True).clamp_min(1e-12)
 
-    def _world(self, setup: _Setup, conf: torch.Tensor, world: torch.Tensor | None
-               ) -> WorldTargets | None:
-        """The weak 3D term of the confident points `conf` of the fitted views, or None."""
-        if world is None or self.world_pairs is None:
-            return None
+    def _world(self, setup: _Setup, conf: torch.Tensor, world: torch.Tensor) -> WorldTargets:
+        """The weak 3D terms of the confident points `conf` of the fitted views."""
         cfg = self.config
+        assert self.world_pairs is not None
         confident = (conf >= cfg.min_confidence) & setup.fit[..., None]
-        return world_targets(world, conf, confident, self.world_pairs, cfg.world_weight,
-                             cfg.world_scale)
+        return world_targets(world, conf, confident, *self.world_pairs[:1], cfg.world_weight,
+                             cfg.world_scale, self.world_pairs[1], cfg.upright_weight)
 
     def _solve(self, setup: _Setup) -> _Solved:
         """Levenberg-Marquardt from the network's estimate (the zero state), IRLS at a robust

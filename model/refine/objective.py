@@ -124,9 +124,10 @@ class Objective:
         hess, grad = normal_equations(lin.j_body, lin.j_cam, lin.res, w)
         if self.world is not None:
             prior = prior + world_value(self.world, lin.x, rots.global_orient)
-            h3, g3 = normal_equations(*world_linearised(
-                self.world, lin.x, lin.dx, rots.global_orient, rots.orient_jacobian))
-            hess, grad = hess + h3, grad + g3
+            for part in world_linearised(self.world, lin.x, lin.dx, rots.global_orient,
+                                         rots.orient_jacobian):
+                h3, g3 = normal_equations(*part)
+                hess, grad = hess + h3, grad + g3
         self._add_prior(hess, grad, state, rots)
         return LinearSystem(e2, prior, hess, grad)
 

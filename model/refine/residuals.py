@@ -104,7 +104,14 @@ class Linearised:
     j_body: torch.Tensor  # (B, V, K, 2, 79) d res / d (d_pose, betas)
     j_cam: torch.Tensor  # (B, V, K, 2, 6) d res / d (d_rot, d_t) of the view's own camera
     x: torch.Tensor  # (B, K, 3) the body's points, model frame (global_orient = I), metres
-    dx: torch.Tensor  # (B, K, 3, 79) d x / d (d_pose, betas)
+    dx_pose: torch.Tensor  # (B, K, 23, 3, 3) d x / d d_pose (point, joint, xyz, component)
+    dx_betas: torch.Tensor  # (B, K, 3, 10) d x / d betas
+
+    @property
+    def dx(self) -> torch.Tensor:
+        """(B, K, 3, 79) d x / d (d_pose, betas), formed when asked for."""
+        pose = self.dx_pose.permute(0, 1, 3, 2, 4).flatten(-2)
+        return torch.cat([pose, self.dx_betas], dim=-1)
 
 
 def residuals(points: KeypointBody, problem: Problem, state: State,
@@ -163,7 +170,7 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
     s = problem.size[..., None, None]
     res = (f * cam[..., :2] / z + problem.center[:, :, None] - problem.target) / s
     if not jacobian:
-        return Linearised(res, res, res, x, x)  # the Jacobians are not asked for: placeholders
+        return Linearised(res, res, res, x, x, x)  # no Jacobians asked for: placeholders
 
     # d res / d X_cam = f / (s z) [[1, 0, -X/z], [0, 1, -Y/z]]   (B, V, K, 2, 3)
     scale = (f / (s * z))[..., None]  # (B, V, K, 1, 1)
@@ -196,5 +203,4 @@ def _residuals(points: KeypointBody, problem: Problem, state: State,
     d_transl[..., 1, 1] = shift[..., 0]
     d_transl[..., :, 2] = transl  # d t / d d_z = t
     j_cam = proj @ torch.cat([dx_rot, d_transl[:, :, None].expand_as(dx_rot)], dim=-1)
-    dx = torch.cat([dx_pose.permute(0, 1, 3, 2, 4).flatten(-2), dx_betas], dim=-1)
-    return Linearised(res, torch.cat([j_pose, j_betas], dim=-1), j_cam, x, dx)
+    return Linearised(res, torch.cat([j_pose, j_betas], dim=-1), j_cam, x, dx_pose, dx_betas)

@@ -15,6 +15,10 @@ landmarks); ``E_world = w_world sum_v mean_m c_vm rho(|r_vm|^2)``, Geman-McClure
 data term. The Jacobian is closed-form: ``d(u/|u|) = (I - n n^T) / |u| du`` with ``du = R_v
 (dx_a - dx_b)`` for the body (the points' Jacobian, `model.refine.residuals.Posed`) and
 ``du = -[u]_x J_l(d_v)`` for the view's rotation; the translation does not enter.
+
+**Upright.** The same bones give an upright prior on the torso's bones (hips to shoulders):
+``E_up = w_up sum_v mean_m c_vm rho(n_x^2)``, n the bone's unit direction in the view's camera,
+so a torso leaning sideways in the image costs (it does not need the 3D points).
 """
 
 from dataclasses import dataclass
@@ -32,15 +36,18 @@ class WorldTargets:
     direction: torch.Tensor  # (B, V, M, 3) unit directions of w_a - w_b, camera axes
     weight: torch.Tensor  # (B, V, M) w_world x the normalised pair confidences (0: none)
     sigma: float  # Geman-McClure scale of |r| (a unit vector's difference, ~ radians)
+    upright: torch.Tensor | None = None  # (B, V, M) w_up x the torso bones' weights, or None
 
     def masked(self, views: torch.Tensor) -> "WorldTargets":
         """The same term counted only at `views` (B, V) bool."""
+        up = None if self.upright is None else self.upright * views[..., None]
         return WorldTargets(self.pairs, self.direction, self.weight * views[..., None],
-                            self.sigma)
+                            self.sigma, up)
 
 
 def world_targets(world: torch.Tensor, conf: torch.Tensor, confident: torch.Tensor,
-                  pairs: torch.Tensor, scale: float, sigma: float) -> WorldTargets:
+                  pairs: torch.Tensor, scale: float, sigma: float,
+                  torso: torch.Tensor | None = None, upright: float = 0.0) -> WorldTargets:
     """The term's targets and weights.
 
     Args:
@@ -51,6 +58,7 @@ def world_targets(world: torch.Tensor, conf: torch.Tensor, confident: torch.Tens
         pairs: (M, 2) int64 the bones.
         scale: w_world, the term's weight relative to the data term.
         sigma: the robust scale.
+        torso: (M,) bool the torso's bones, for the upright prior of weight `upright`.
     """
     a, b = pairs[:, 0], pairs[:, 1]
     bone = world[:, :, a] - world[:, :, b]  # (B, V, M, 3)
@@ -59,7 +67,12 @@ def world_targets(world: torch.Tensor, conf: torch.Tensor, confident: torch.Tens
     direction = torch.where(ok[..., None], bone / length.clamp_min(1e-6)[..., None], 0.0)
     c = torch.where(ok, conf[:, :, a] * conf[:, :, b], 0.0)
     weight = scale * c / c.sum(dim=-1, keepdim=True).clamp_min(1e-12)
-    return WorldTargets(pairs, direction.nan_to_num(0.0), weight, sigma)
+    up = None
+    if torso is not None and upright > 0:
+        cu = torch.where(confident[:, :, a] & confident[:, :, b] & torso,
+                         conf[:, :, a] * conf[:, :, b], 0.0)
+        up = upright * cu / cu.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+    return WorldTargets(pairs, direction.nan_to_num(0.0), weight, sigma, up)
 
 
 def world_residuals(targets: WorldTargets, x: torch.Tensor, rot: torch.Tensor
@@ -74,15 +87,21 @@ def world_residuals(targets: WorldTargets, x: torch.Tensor, rot: torch.Tensor
 
 def world_value(targets: WorldTargets, x: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
     """The term (B,) at points `x` and rotations `rot` (shapes as `world_residuals`)."""
-    r = world_residuals(targets, x, rot)[0]
-    e2 = r.square().sum(dim=-1)
+    r, u, length = world_residuals(targets, x, rot)
     s2 = targets.sigma ** 2
-    return (targets.weight * s2 * e2 / (s2 + e2)).sum(dim=(1, 2))
+
+    def rho(w: torch.Tensor, e2: torch.Tensor) -> torch.Tensor:
+        return (w * s2 * e2 / (s2 + e2)).sum(dim=(1, 2))
+
+    value = rho(targets.weight, r.square().sum(dim=-1))
+    if targets.upright is not None:
+        value = value + rho(targets.upright, (u[..., 0] / length[..., 0]).square())
+    return value
 
 
 def world_linearised(targets: WorldTargets, x: torch.Tensor, dx: torch.Tensor,
                      rot: torch.Tensor, orient_jacobian: torch.Tensor
-                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                     ) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]:
     """The term's Jacobians, residuals and IRLS weights, in the order of
     `model.refine.objective.normal_equations`.
 
@@ -93,7 +112,8 @@ def world_linearised(targets: WorldTargets, x: torch.Tensor, dx: torch.Tensor,
 
     Returns:
         d r / d body (B, V, M, 3, 79), d r / d the view's camera (B, V, M, 3, 6), r
-        (B, V, M, 3) and the weights (B, V, M) ``weight x rho'(|r|^2)``.
+        (B, V, M, 3) and the weights (B, V, M) ``weight x rho'(|r|^2)``; then the same of
+        the upright prior (one component, n_x), where it is on.
     """
     a, b = targets.pairs[:, 0], targets.pairs[:, 1]
     r, u, length = world_residuals(targets, x, rot)
@@ -103,6 +123,14 @@ def world_linearised(targets: WorldTargets, x: torch.Tensor, dx: torch.Tensor,
     d_body = (proj @ rot[:, :, None]) @ (dx[:, a] - dx[:, b])[:, None]  # (B, V, M, 3, 79)
     d_rot = proj @ (-skew(u) @ orient_jacobian[:, :, None])  # (B, V, M, 3, 3)
     d_cam = torch.cat([d_rot, torch.zeros_like(d_rot)], dim=-1)
-    e2 = r.square().sum(dim=-1)
     s2 = targets.sigma ** 2
-    return d_body, d_cam, r, targets.weight * (s2 / (s2 + e2)).square()
+
+    def irls(w: torch.Tensor, e2: torch.Tensor) -> torch.Tensor:
+        return w * (s2 / (s2 + e2)).square()
+
+    out = [(d_body, d_cam, r, irls(targets.weight, r.square().sum(dim=-1)))]
+    if targets.upright is not None:
+        nx = n[..., :1]
+        out.append((d_body[..., :1, :], d_cam[..., :1, :], nx,
+                    irls(targets.upright, nx[..., 0].square())))
+    return out

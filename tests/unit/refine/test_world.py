@@ -47,7 +47,8 @@ def test_world_jacobian_matches_autograd(body: SMPL) -> None:
     g = torch.Generator().manual_seed(4)
     world = torch.randn(b, v, 17, 3, generator=g, dtype=F64)
     conf = torch.rand(b, v, 17, generator=g, dtype=F64)
-    targets = world_targets(world, conf, conf > 0.2, PAIRS, 0.5, 0.3)
+    targets = world_targets(world, conf, conf > 0.2, PAIRS, 0.5, 0.3,
+                            torch.tensor([True, False, False, True, False, True]), 0.2)
 
     def res(s: State) -> torch.Tensor:
         lin = linearise_all(points, problem, s)
@@ -55,9 +56,12 @@ def test_world_jacobian_matches_autograd(body: SMPL) -> None:
 
     rots = rotations(problem, state)
     lin = linearise_all(points, problem, state, rots)
-    j_body, j_cam, r, _ = world_linearised(targets, lin.x, lin.dx, rots.global_orient,
-                                           rots.orient_jacobian)
+    (j_body, j_cam, r, _), upright = world_linearised(targets, lin.x, lin.dx,
+                                                      rots.global_orient, rots.orient_jacobian)
     torch.testing.assert_close(r, res(state))
+    # the upright prior: the x of each bone's unit direction, its Jacobian the same rows
+    torch.testing.assert_close(upright[2], (r + targets.direction)[..., :1])
+    assert upright[0].shape == (*r.shape[:-1], 1, NUM_BODY_PARAMS)
 
     def f(delta: torch.Tensor) -> torch.Tensor:  # the same delta for every request
         return res(state.step(delta.expand(b, -1)))
