@@ -1,9 +1,12 @@
 """The weak 3D term: its closed-form Jacobian against autograd, and what it pulls."""
 
+import dataclasses
+
 import pytest
 import torch
 
 from model.body.smpl import SMPL
+from model.refine import KeypointRefiner, RefineConfig
 from model.refine.body import KeypointBody
 from model.refine.residuals import (
     NUM_BODY_PARAMS,
@@ -15,6 +18,8 @@ from model.refine.residuals import (
 )
 from model.refine.so3 import rotvec_to_matrix
 from model.refine.world import world_linearised, world_residuals, world_targets, world_value
+from tests.support.refine import Scene, make_scene
+from tests.unit.refine.test_hypotheses import root_error_deg
 
 F64 = torch.float64
 PAIRS = torch.tensor([[0, 1], [1, 2], [4, 5], [11, 14], [14, 15], [3, 6]])
@@ -94,3 +99,35 @@ def test_world_term_is_zero_at_its_own_bones_and_scale_free(body: SMPL) -> None:
     none = world_targets(turned, conf, torch.zeros_like(conf, dtype=torch.bool), PAIRS, 1.0,
                          0.3)
     assert float(none.weight.abs().max()) == 0.0
+
+
+def _camera_points(refiner: KeypointRefiner, scene: Scene) -> torch.Tensor:
+    """(1, V, 17, 3) the true body's points in each camera's axes (up to a shift)."""
+    rotmats = torch.cat([torch.eye(3, dtype=F64)[None, None], scene.body_pose], dim=1)
+    x, _ = refiner.points(scene.betas, rotmats)
+    return torch.einsum("bvrc,bkc->bvkr", scene.global_orient, x)
+
+
+def test_the_3d_terms_turn_a_view_and_keep_a_request_apart_from_its_batch(body: SMPL) -> None:
+    torso = torch.tensor([False, False, False, True, False, True])
+    config = dataclasses.replace(RefineConfig(), world_weight=1.0)
+    with_world = KeypointRefiner(body, body.h36m_regressor, config, world_pairs=(PAIRS, torso))
+    plain = KeypointRefiner(body, body.h36m_regressor, RefineConfig())
+    scene = make_scene(plain, body, num_views=3, seed=11)
+    world = _camera_points(plain, scene)
+    turn = rotvec_to_matrix(torch.tensor([0.35, 0.0, 0.0], dtype=F64))  # 20 deg of pitch
+    world[0, 0] = world[0, 0] @ turn.T
+    a = plain.refine(**scene.inputs(), world=world)  # no pairs: no 3D term
+    b = with_world.refine(**scene.inputs(), world=world)
+    moved = [root_error_deg(b.global_orient[0, v], a.global_orient[0, v]) for v in range(3)]
+    # the turned landmarks turn their own view (17 of the 20 deg), the others through the body
+    assert moved[0] > 10.0 > max(moved[1:])
+    # the terms are per request: padded into a batch with another, the same answer
+    upright = KeypointRefiner(body, body.h36m_regressor, dataclasses.replace(
+        config, upright_weight=0.01), world_pairs=(PAIRS, torso))
+    other = make_scene(plain, body, num_views=3, seed=12, perturb=2.0)
+    alone = upright.refine(**scene.inputs(), world=world)
+    batch = {k: torch.cat([v, other.inputs()[k]]) for k, v in scene.inputs().items()}
+    together = upright.refine(**batch, world=torch.cat([world, _camera_points(plain, other)]))
+    for field in ("betas", "body_pose", "global_orient", "translation"):
+        torch.testing.assert_close(getattr(together, field)[:1], getattr(alone, field))
