@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from model.body.smpl import SMPL
+from model.geometry.rotation import matrix_to_axis_angle
 from model.refine import KeypointRefiner, RefineConfig
 from model.refine.body import KeypointBody
 from model.refine.residuals import (
@@ -19,7 +20,6 @@ from model.refine.residuals import (
 from model.refine.so3 import rotvec_to_matrix
 from model.refine.world import world_linearised, world_residuals, world_targets, world_value
 from tests.support.refine import Scene, make_scene
-from tests.unit.refine.test_hypotheses import root_error_deg
 
 F64 = torch.float64
 PAIRS = torch.tensor([[0, 1], [1, 2], [4, 5], [11, 14], [14, 15], [3, 6]])
@@ -99,6 +99,10 @@ def test_world_term_is_zero_at_its_own_bones_and_scale_free(body: SMPL) -> None:
     none = world_targets(turned, conf, torch.zeros_like(conf, dtype=torch.bool), PAIRS, 1.0,
                          0.3)
     assert float(none.weight.abs().max()) == 0.0
+
+
+def root_error_deg(pred: torch.Tensor, true: torch.Tensor) -> float:
+    return float(torch.rad2deg(matrix_to_axis_angle(pred @ true.transpose(-1, -2)).norm()))
 
 
 def _camera_points(refiner: KeypointRefiner, scene: Scene) -> torch.Tensor:
