@@ -125,9 +125,16 @@ class KeypointStage:
             j_regressor = body.J_regressor.detach().to("cpu", torch.float32)
             regressor = j_regressor[jm.smpl_joints[named]]
             weights = jm.weights[named]
+        config = config or detector_refine_config()
+        self.correction = None
+        if config.keypoint_correction and len(indices) == len(jm.indices):
+            from model.keypoints.pitch_correction import load_pitch_correction
+
+            self.correction = load_pitch_correction()
+            if self.correction.indices != tuple(indices):
+                raise ValueError("pitch_correction.npz does not cover the joint map's points")
         self.indices = torch.tensor(indices, dtype=torch.long)
         sides = side_groups(indices)
-        config = config or detector_refine_config()
         if iterations is not None:
             config = dataclasses.replace(config, iterations=iterations)
         self.refiner = KeypointRefiner(body, regressor, config,
@@ -160,6 +167,9 @@ class KeypointStage:
                view_mask: torch.Tensor) -> tuple[Refinement, list[RefinementReport]]:
         """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
         points, confidence, world = self.targets(requests, int(view_mask.shape[1]))
+        if self.correction is not None:  # BlazePose's pitch bias, from the network's cameras
+            points = self.correction.correct(points, global_orient, box_size,
+                                             self.refiner.config.keypoint_correction)
         out = self.refiner.refine(
             betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,
             points.to(betas), confidence.to(betas), box_size, world.to(betas))

@@ -43,3 +43,7 @@ class RefineConfig:
     world_weight: float = 0.0  # its weight relative to the data term (0: off)
     world_scale: float = 0.3  # Geman-McClure scale of a bone's unit-direction error
     upright_weight: float = 0.0  # the torso upright in each image (x of its unit bones; 0: off)
+    # BlazePose's points moved by this x their view's pitch-dependent shift before the fit
+    # (`model.keypoints.pitch_correction`, from the network's root orientation; 0: off); read
+    # by `model.inference.refinement.KeypointStage`, for the joint map's points only
+    keypoint_correction: float = 0.0
