@@ -67,12 +67,13 @@ def detector_refine_config() -> RefineConfig:
     "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
     fit before the first step (requests of 2 or more fitted views), confidence squared in the
     weights, a final robust scale of 0.03 of the view's size, and views the shared body cannot
-    explain left out of it (`RefinementReport` ``consistent``)."""
+    explain left out of it (`RefinementReport` ``consistent``); and BlazePose's points moved
+    by their view's pitch-dependent shift (`model.keypoints.pitch_correction`)."""
     from model.refine import RefineConfig
 
     return RefineConfig(swap_at=(0,), swap_min_views=2, confidence_power=2.0, robust_scale=0.03,
                         consistency_candidate=0.04, consistency_threshold=0.10,
-                        consistency_ratio=3.0)
+                        consistency_ratio=3.0, keypoint_correction=1.0)
 
 
 def side_groups(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -168,7 +169,7 @@ class KeypointStage:
         """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
         points, confidence, world = self.targets(requests, int(view_mask.shape[1]))
         if self.correction is not None:  # BlazePose's pitch bias, from the network's cameras
-            points = self.correction.correct(points, global_orient, box_size,
+            points = self.correction.correct(points, global_orient, box_size, confidence,
                                              self.refiner.config.keypoint_correction)
         out = self.refiner.refine(
             betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,

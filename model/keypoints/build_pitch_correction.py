@@ -29,10 +29,11 @@ import numpy as np
 import torch
 
 from model.keypoints.pitch_correction import (
-    NUM_FEATURES,
     PITCH_CORRECTION_PATH,
-    features,
     image_frame,
+    point_features,
+    relative_points,
+    torso_rows,
 )
 
 logger = logging.getLogger(__name__)
@@ -81,19 +82,29 @@ def collect(root: str | Path, cache: Path | None) -> dict[str, np.ndarray]:
             out["target"].append(uvw[:, :2] / uvw[:, 2:])
             out["size"].append(float(a["crop_side"][v]))
             out["orient"].append(a["global_orient"][v].astype(np.float64))
+    out["indices"] = list(idx)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         cache.write_bytes(pickle.dumps(reader_detect.cache))
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def frame_residuals(data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """(N, K, 2) residuals (target - point) in (side, up) view sizes; (N, 5) features."""
+def frame_residuals(data: dict[str, np.ndarray], relative: bool
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(N, K, 2) residuals (target - point) in (side, up) view sizes; (N, K, F) features."""
     go = torch.from_numpy(data["orient"])
-    side, up = (x.numpy() for x in image_frame(go))
+    side_t, up_t = image_frame(go)
+    side, up = side_t.numpy(), up_t.numpy()
     r = (data["target"] - data["points"]) / data["size"][:, None, None]
     y = np.stack([np.einsum("nkc,nc->nk", r, side), np.einsum("nkc,nc->nk", r, up)], axis=-1)
-    return y, features(go).numpy()
+    rel = None
+    if relative:
+        rel = relative_points(torch.from_numpy(data["points"]),
+                              torch.from_numpy(data["confidence"]), side_t, up_t,
+                              torch.from_numpy(data["size"]),
+                              torso_rows(tuple(int(i) for i in data["indices"])))
+    phi = point_features(go, rel).numpy()
+    return y, np.broadcast_to(phi, (*y.shape[:2], phi.shape[-1]))
 
 
 def ridge(phi: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -105,22 +116,23 @@ def ridge(phi: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def fit(y: np.ndarray, phi: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """(K, 2, F) coefficients from residuals y (N, K, 2), features (N, F), usable ok (N, K)."""
+    """(K, 2, F) coefficients from residuals y (N, K, 2), features (N, K, F), usable ok (N, K)."""
     k = y.shape[1]
-    coef = np.zeros((k, 2, NUM_FEATURES))
+    coef = np.zeros((k, 2, phi.shape[-1]))
     for p in range(k):
         rows = ok[:, p]
-        w = np.stack([ridge(phi[rows], y[rows, p, c]) for c in range(2)])
-        res = np.linalg.norm(phi[rows] @ w.T - y[rows, p], axis=1)
+        x = phi[rows, p]
+        w = np.stack([ridge(x, y[rows, p, c]) for c in range(2)])
+        res = np.linalg.norm(x @ w.T - y[rows, p], axis=1)
         keep = np.where(rows)[0][res <= max(3.0 * float(np.median(res)), 0.05)]
-        coef[p] = np.stack([ridge(phi[keep], y[keep, p, c]) for c in range(2)])
+        coef[p] = np.stack([ridge(phi[keep, p], y[keep, p, c]) for c in range(2)])
     return coef
 
 
-def build(data: dict[str, np.ndarray], folds: int = 5, seed: int = 0
+def build(data: dict[str, np.ndarray], relative: bool = False, folds: int = 5, seed: int = 0
           ) -> tuple[np.ndarray, str]:
     """Cross-validate and fit; returns (K, 2, F) coefficients and a Markdown report."""
-    y, phi = frame_residuals(data)
+    y, phi = frame_residuals(data, relative)
     ok = data["confidence"] >= MIN_CONFIDENCE
     samples = np.unique(data["sample"])
     fold_of = dict(zip(np.random.default_rng(seed).permutation(samples),
@@ -130,10 +142,10 @@ def build(data: dict[str, np.ndarray], folds: int = 5, seed: int = 0
     for f in range(folds):
         coef = fit(y[fold != f], phi[fold != f], ok[fold != f])
         test = fold == f
-        pred = np.einsum("kcf,nf->nkc", coef, phi[test])
+        pred = np.einsum("kcf,nkf->nkc", coef, phi[test])
         after[test] = np.linalg.norm(y[test] - pred, axis=-1)
     before = np.linalg.norm(y, axis=-1)
-    t = phi[:, 1]
+    t = phi[:, 0, 1]
     lines = [f"{len(samples)} samples, {len(y)} views with BlazePose's points; median error "
              f"of the confident points to their targets, px at a {CROP_PX:.0f} px crop, "
              f"{folds}-fold cross-validated over samples:", "",
@@ -154,13 +166,24 @@ def main() -> None:
     parser.add_argument("root", help="a synthetic dataset (uhmr synth)")
     parser.add_argument("--cache", type=Path, default=None, help="BlazePose's points (pickle)")
     parser.add_argument("--out", type=Path, default=PITCH_CORRECTION_PATH)
+    parser.add_argument("--relative", action="store_true",
+                        help="the shift also linear in each point's place from the centre")
+    parser.add_argument("--data", type=Path, default=None,
+                        help="an .npz of the collected views: read where it exists, else written")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(1)
     from model.body import fitting
     from model.keypoints.joint_map import load_joint_map
 
-    coef, report = build(collect(args.root, args.cache))
+    if args.data is not None and args.data.is_file():
+        with np.load(args.data) as f:
+            data = {k: f[k] for k in f.files}
+    else:
+        data = collect(args.root, args.cache)
+        if args.data is not None:
+            np.savez(args.data, **data)  # type: ignore[arg-type]
+    coef, report = build(data, args.relative)
     fitting.write_npz_deterministic(args.out, {
         "coefficients": coef.astype(np.float64),
         "indices": np.asarray(load_joint_map().indices, np.int64)})

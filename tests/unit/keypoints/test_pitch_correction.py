@@ -51,7 +51,7 @@ def test_a_known_pitch_bias_is_undone() -> None:
     k = 3
     coef = torch.zeros(k, 2, NUM_FEATURES, dtype=torch.float64)
     coef[:, 1, 1] = -0.1  # the truth lies 0.1 t view sizes below (against "up") the point
-    corr = PitchCorrection(tuple(range(k)), coef)
+    corr = PitchCorrection(tuple(range(k)), coef, torch.zeros(k, dtype=torch.bool))
     truth = torch.tensor([[500.0, 400.0], [520.0, 600.0], [480.0, 700.0]], dtype=torch.float64)
     size = torch.tensor(300.0, dtype=torch.float64)
     for roll in (0.0, 25.0):
@@ -84,3 +84,17 @@ def test_shipped_correction_shortens_the_torso_seen_from_above() -> None:
 
     assert torso_change(65.0) < -0.01
     assert torso_change(65.0) < torso_change(10.0)
+
+
+def test_the_predictors_stage_corrects_blazeposes_points() -> None:
+    """The detector settings switch the correction on; it is off where asked."""
+    from model.body.smpl import load_default_body
+    from model.inference.refinement import KeypointStage, detector_refine_config
+    from model.refine import RefineConfig
+
+    body = load_default_body()
+    assert detector_refine_config().keypoint_correction == 1.0
+    stage = KeypointStage(body)
+    assert stage.correction is not None
+    assert stage.correction.indices == tuple(int(i) for i in stage.indices)
+    assert KeypointStage(body, config=RefineConfig()).correction is None
