@@ -47,18 +47,39 @@ _SIDE_GROUPS = (("shoulder", "elbow", "wrist", "pinky", "index", "thumb"),
 _BELOW_KNEE = ("ankle", "heel", "foot_index")  # BlazePose points an ankle's rotation moves
 
 
+# The bones of the weak 3D term (`model.refine.world`): pairs of BlazePose points, each side's
+_WORLD_BONES = tuple(
+    (f"{side}_{a}", f"{side}_{b}") for side in ("left", "right")
+    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"),
+                 ("hip", "shoulder"), ("ankle", "foot_index"))
+) + (("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"))
+
+
+def world_bones(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(M, 2) the rows of the `_WORLD_BONES` whose two BlazePose points are among `indices`,
+    and (M,) bool the torso's (hip to shoulder), for `model.refine.KeypointRefiner`."""
+    from model.keypoints.joint_map import BLAZEPOSE_NAMES
+
+    rows = {BLAZEPOSE_NAMES[int(p)]: r for r, p in enumerate(indices)}
+    bones = [(a, b) for a, b in _WORLD_BONES if a in rows and b in rows]
+    pairs = torch.tensor([(rows[a], rows[b]) for a, b in bones], dtype=torch.int64)
+    torso = torch.tensor([a.endswith("hip") and b.endswith("shoulder") for a, b in bones])
+    return pairs.reshape(-1, 2), torso
+
+
 def detector_refine_config() -> RefineConfig:
     """The fit's settings for BlazePose's keypoints (measured in `bench/results/refinement.md`,
     "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
     fit before the first step (requests of 2 or more fitted views), confidence squared in the
-    weights, a final robust scale of 0.03 of the view's size, and views the other views' body
+    weights, a final robust scale of 0.03 of the view's size, views the other views' body
     cannot explain left out of it (`RefinementReport` ``consistent``; the held-out thresholds
     at 3 and at 4 or more fitted views flag 2% of the views of one person on renders:
-    `bench/results/consistency.md`)."""
+    `bench/results/consistency.md`), and BlazePose's points moved by their view's
+    pitch-dependent shift (`model.keypoints.pitch_correction`)."""
     from model.refine import RefineConfig
 
     return RefineConfig(swap_at=(0,), swap_min_views=2, confidence_power=2.0, robust_scale=0.03,
-                        consistency_thresholds=(0.125, 0.085))
+                        consistency_thresholds=(0.125, 0.085), keypoint_correction=1.0)
 
 
 def side_groups(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -111,6 +132,14 @@ class KeypointStage:
             j_regressor = body.J_regressor.detach().to("cpu", torch.float32)
             regressor = j_regressor[jm.smpl_joints[named]]
             weights = jm.weights[named]
+        config = config or detector_refine_config()
+        self.correction = None
+        if config.keypoint_correction and len(indices) == len(jm.indices):
+            from model.keypoints.pitch_correction import load_pitch_correction
+
+            self.correction = load_pitch_correction()
+            if self.correction.indices != tuple(indices):
+                raise ValueError("pitch_correction.npz does not cover the joint map's points")
         self.indices = torch.tensor(indices, dtype=torch.long)
         names = [BLAZEPOSE_NAMES[int(p)] for p in indices]
         # the rows of each side's knee and of its ankle and foot, for `complete_legs`
@@ -119,18 +148,20 @@ class KeypointStage:
             for part, points in (("knee", ("knee",)), ("ankle", _BELOW_KNEE))}
         self.complete_legs = complete_legs
         sides = side_groups(indices)
-        config = config or detector_refine_config()
         if iterations is not None:
             config = dataclasses.replace(config, iterations=iterations)
         self.refiner = KeypointRefiner(body, regressor, config,
-                                       point_weights=weights.to(torch.float64), sides=sides)
+                                       point_weights=weights.to(torch.float64), sides=sides,
+                                       world_pairs=world_bones(indices))
 
     def targets(self, requests: Sequence[PreparedRequest], v_max: int
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, V, K, 2) points in full-image pixels and (B, V, K) confidences (0: none)."""
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, V, K, 2) points in full-image pixels, (B, V, K) confidences (0: none) and
+        (B, V, K, 3) the world landmarks, metres (NaN: none)."""
         k = len(self.indices)
         points = torch.zeros(len(requests), v_max, k, 2, dtype=torch.float64)
         confidence = torch.zeros(len(requests), v_max, k, dtype=torch.float64)
+        world = torch.full((len(requests), v_max, k, 3), float("nan"), dtype=torch.float64)
         for i, req in enumerate(requests):
             for j, view in enumerate(req.views):
                 seen = view.keypoints
@@ -139,7 +170,9 @@ class KeypointStage:
                 idx = self.indices.numpy()
                 points[i, j] = torch.from_numpy(seen.points[idx])
                 confidence[i, j] = torch.from_numpy(seen.visibility[idx] * seen.presence[idx])
-        return points, confidence
+                if seen.world is not None:
+                    world[i, j] = torch.from_numpy(np.asarray(seen.world, np.float64)[idx])
+        return points, confidence, world
 
     def unseen_legs_completed(self, body_pose: torch.Tensor, points: torch.Tensor,
                               confidence: torch.Tensor, image_size: torch.Tensor,
@@ -173,13 +206,16 @@ class KeypointStage:
                focal: torch.Tensor, image_size: torch.Tensor, box_size: torch.Tensor,
                view_mask: torch.Tensor) -> tuple[Refinement, list[RefinementReport]]:
         """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
-        points, confidence = self.targets(requests, int(view_mask.shape[1]))
-        if self.complete_legs:
+        points, confidence, world = self.targets(requests, int(view_mask.shape[1]))
+        if self.complete_legs:  # judged on the points as BlazePose placed them
             body_pose = self.unseen_legs_completed(body_pose, points, confidence, image_size,
                                                    view_mask)
+        if self.correction is not None:  # BlazePose's pitch bias, from the network's cameras
+            points = self.correction.correct(points, global_orient, box_size, confidence,
+                                             self.refiner.config.keypoint_correction)
         out = self.refiner.refine(
             betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,
-            points.to(betas), confidence.to(betas), box_size)
+            points.to(betas), confidence.to(betas), box_size, world.to(betas))
         reports = []
         for i, req in enumerate(requests):
             views = []

@@ -41,3 +41,11 @@ class RefineConfig:
     consistency_body_iterations: int = 2  # steps of the body without the held-out view
     consistency_camera_iterations: int = 2  # steps of the held-out view's camera alone
     reject_iterations: int = 4  # steps of each of the two refits after a rejection
+    # the weak 3D term (`model.refine.world`): bones along the keypoint model's own 3D points
+    world_weight: float = 0.0  # its weight relative to the data term (0: off)
+    world_scale: float = 0.3  # Geman-McClure scale of a bone's unit-direction error
+    upright_weight: float = 0.0  # the torso upright in each image (x of its unit bones; 0: off)
+    # BlazePose's points moved by this x their view's pitch-dependent shift before the fit
+    # (`model.keypoints.pitch_correction`, from the network's root orientation; 0: off); read
+    # by `model.inference.refinement.KeypointStage`, for the joint map's points only
+    keypoint_correction: float = 0.0
