@@ -29,7 +29,7 @@ every point's residual (None: not weighted).
 `bench/consistency_report.py` turns the rows into the tables of
 `bench/results/consistency.md`.
 
-    /work/wt/heavy .venv/bin/python bench/consistency.py --data a=data/synth/cons_a \\
+    nice .venv/bin/python bench/consistency.py --data a=data/synth/cons_a \\
         --out bench/results/consistency/rows_a.json
 """
 

@@ -15,7 +15,7 @@ another sample (index + P) before the fit: the table then gives the share of tho
 (``consistent = false``) and the false alarms on the other views. `bench/consistency.py`
 measures the signals behind that flag.
 
-    /work/wt/heavy .venv/bin/python bench/refine_detector.py --data test=data/synth/easy_test \\
+    nice .venv/bin/python bench/refine_detector.py --data test=data/synth/easy_test \\
         --views 1 2 4 8 --lever default='{}' --out runs/levers.json
 """
 
