@@ -10,6 +10,7 @@ from model.body.smpl import SMPL
 from model.data.anatomy import params_to_rotations
 from model.data.rig import look_at
 from model.refine import KeypointRefiner
+from model.refine.residuals import Problem, State
 from model.refine.so3 import rotvec_to_matrix
 
 F64 = torch.float64
@@ -127,3 +128,23 @@ def other_person(refiner: KeypointRefiner, scene: Scene, view: int) -> torch.Ten
     kp = scene.keypoints_2d.clone()
     kp[0, view] = other[0, view]
     return kp
+
+
+def random_problem(b: int, v: int, k: int, fit: torch.Tensor, seed: int
+                   ) -> tuple[Problem, State]:
+    """A batch of `b` requests of `v` views and `k` points with random poses, cameras and
+    targets (`fit`: the fitted views), and a random state: for the Jacobian tests."""
+    g = torch.Generator().manual_seed(seed)
+
+    def rand(*shape: int, scale: float = 1.0) -> torch.Tensor:
+        return scale * torch.randn(*shape, generator=g, dtype=F64)
+
+    t0 = torch.cat([rand(b, v, 2, scale=0.2), 8.0 + rand(b, v, 1).abs()], dim=-1)
+    problem = Problem(
+        pose0=rotvec_to_matrix(rand(b, 23, 3, scale=0.3)), rot0=rotvec_to_matrix(rand(b, v, 3)),
+        t0=t0, focal=1000.0 + 100.0 * rand(b, v).abs(), center=500.0 + rand(b, v, 2),
+        size=300.0 + rand(b, v).abs(), target=500.0 + 100.0 * rand(b, v, k, 2), fit=fit,
+    )  # fmt: skip
+    state = State(rand(b, 23, 3, scale=0.2), rand(b, 10), rand(b, v, 3, scale=0.2),
+                  rand(b, v, 3, scale=0.1))
+    return problem, state

@@ -11,28 +11,10 @@ from model.refine.priors import (
     joint_limit_penalty,
     joint_limit_residuals,
 )
-from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, Problem, State, linearise
+from model.refine.residuals import NUM_BODY_PARAMS, NUM_VIEW_PARAMS, linearise
 from model.refine.residuals import residuals as reprojection
 from model.refine.so3 import exp_and_right_jacobian, right_jacobian, rotvec_to_matrix, skew
-
-F64 = torch.float64
-
-
-def _problem(b: int, v: int, k: int, fit: torch.Tensor, seed: int) -> tuple[Problem, State]:
-    g = torch.Generator().manual_seed(seed)
-
-    def rand(*shape: int, scale: float = 1.0) -> torch.Tensor:
-        return scale * torch.randn(*shape, generator=g, dtype=F64)
-
-    t0 = torch.cat([rand(b, v, 2, scale=0.2), 8.0 + rand(b, v, 1).abs()], dim=-1)
-    problem = Problem(
-        pose0=rotvec_to_matrix(rand(b, 23, 3, scale=0.3)), rot0=rotvec_to_matrix(rand(b, v, 3)),
-        t0=t0, focal=1000.0 + 100.0 * rand(b, v).abs(), center=500.0 + rand(b, v, 2),
-        size=300.0 + rand(b, v).abs(), target=500.0 + 100.0 * rand(b, v, k, 2), fit=fit,
-    )  # fmt: skip
-    state = State(rand(b, 23, 3, scale=0.2), rand(b, 10), rand(b, v, 3, scale=0.2),
-                  rand(b, v, 3, scale=0.1))
-    return problem, state
+from tests.support.refine import F64, random_problem
 
 
 # torch's forward-mode vmap scripts a helper and warns that torch.jit.script is deprecated
@@ -40,7 +22,7 @@ def _problem(b: int, v: int, k: int, fit: torch.Tensor, seed: int) -> tuple[Prob
 def test_jacobian_matches_autograd(body: SMPL) -> None:
     points = KeypointBody(body, body.h36m_regressor)
     b, v = 2, 3
-    problem, state = _problem(b, v, 17, torch.ones(b, v, dtype=F64), seed=0)
+    problem, state = random_problem(b, v, 17, torch.ones(b, v, dtype=F64), seed=0)
     res, j_body, j_cam = linearise(points, problem, state)
     torch.testing.assert_close(res, reprojection(points, problem, state))
 

@@ -12,35 +12,15 @@ from model.refine.body import KeypointBody
 from model.refine.residuals import (
     NUM_BODY_PARAMS,
     NUM_VIEW_PARAMS,
-    Problem,
     State,
     linearise_all,
     rotations,
 )
 from model.refine.so3 import rotvec_to_matrix
 from model.refine.world import world_linearised, world_residuals, world_targets, world_value
-from tests.support.refine import Scene, make_scene
+from tests.support.refine import F64, Scene, make_scene, random_problem
 
-F64 = torch.float64
 PAIRS = torch.tensor([[0, 1], [1, 2], [4, 5], [11, 14], [14, 15], [3, 6]])
-
-
-def _scene(b: int, v: int, seed: int) -> tuple[Problem, State]:
-    g = torch.Generator().manual_seed(seed)
-
-    def rand(*shape: int, scale: float = 1.0) -> torch.Tensor:
-        return scale * torch.randn(*shape, generator=g, dtype=F64)
-
-    problem = Problem(
-        pose0=rotvec_to_matrix(rand(b, 23, 3, scale=0.3)), rot0=rotvec_to_matrix(rand(b, v, 3)),
-        t0=torch.cat([rand(b, v, 2, scale=0.2), 8.0 + rand(b, v, 1).abs()], dim=-1),
-        focal=torch.full((b, v), 1000.0, dtype=F64), center=torch.zeros(b, v, 2, dtype=F64),
-        size=torch.full((b, v), 300.0, dtype=F64), target=torch.zeros(b, v, 17, 2, dtype=F64),
-        fit=torch.ones(b, v, dtype=F64),
-    )  # fmt: skip
-    state = State(rand(b, 23, 3, scale=0.2), rand(b, 10), rand(b, v, 3, scale=0.2),
-                  rand(b, v, 3, scale=0.1))
-    return problem, state
 
 
 # torch's forward-mode vmap scripts a helper and warns that torch.jit.script is deprecated
@@ -48,7 +28,7 @@ def _scene(b: int, v: int, seed: int) -> tuple[Problem, State]:
 def test_world_jacobian_matches_autograd(body: SMPL) -> None:
     points = KeypointBody(body, body.h36m_regressor)
     b, v = 2, 3
-    problem, state = _scene(b, v, seed=3)
+    problem, state = random_problem(b, v, 17, torch.ones(b, v, dtype=F64), seed=3)
     g = torch.Generator().manual_seed(4)
     world = torch.randn(b, v, 17, 3, generator=g, dtype=F64)
     conf = torch.rand(b, v, 17, generator=g, dtype=F64)
@@ -83,7 +63,7 @@ def test_world_jacobian_matches_autograd(body: SMPL) -> None:
 
 def test_world_term_is_zero_at_its_own_bones_and_scale_free(body: SMPL) -> None:
     points = KeypointBody(body, body.h36m_regressor)
-    problem, state = _scene(1, 2, seed=5)
+    problem, state = random_problem(1, 2, 17, torch.ones(1, 2, dtype=F64), seed=5)
     rots = rotations(problem, state)
     x = linearise_all(points, problem, state, rots).x
     seen = torch.einsum("bvrc,bkc->bvkr", rots.global_orient, x)  # each camera's axes
