@@ -75,6 +75,18 @@ async def _submit_all(b: Batcher[str, str], items: list[tuple[str, int]],
     return await asyncio.gather(*tasks, return_exceptions=True)
 
 
+async def _computing(rec: Recorder, payload: str, **kw: float
+                     ) -> tuple[Batcher[str, str], "asyncio.Task[str]"]:
+    """A started batcher (`kw` its limits) whose worker is held computing `payload` (1 view),
+    the queue empty; and that request's task."""
+    b = _batcher(rec, **kw)
+    b.start()
+    rec.gate.clear()
+    running = asyncio.create_task(b.submit(payload, 1, 10))
+    await wait_until_async(lambda: rec.entered == [[payload]], what=f"{payload!r} computing")
+    return b, running
+
+
 def test_concurrent_requests_share_batches_within_the_view_budget() -> None:
     async def main() -> tuple[Recorder, list[object]]:
         rec = Recorder()
@@ -108,12 +120,7 @@ def test_concurrent_requests_share_batches_within_the_view_budget() -> None:
 def test_a_full_queue_makes_requests_wait_for_room_until_their_deadline() -> None:
     async def main() -> tuple[Recorder, list[object], object]:
         rec = Recorder()
-        b = _batcher(rec, max_queued_views=4, max_batch_views=4)
-        b.start()
-        rec.gate.clear()
-        running = asyncio.create_task(b.submit("a", 1, 10))
-        # "a" is computing, the queue is empty
-        await wait_until_async(lambda: rec.entered == [["a"]], what='"a" computing')
+        b, running = await _computing(rec, "a", max_queued_views=4, max_batch_views=4)
         queued = asyncio.create_task(_submit_all(b, [("b", 3), ("c", 1)]))
         await wait_until_async(lambda: b.queued_views == 4, what='"b" and "c" queued')
         assert b.queued_views == 4
@@ -135,11 +142,7 @@ def test_a_full_queue_makes_requests_wait_for_room_until_their_deadline() -> Non
 def test_requests_waiting_for_room_enter_the_queue_in_arrival_order() -> None:
     async def main() -> list[str]:
         rec = Recorder()
-        b = _batcher(rec, max_queued_views=4, max_batch_views=4)
-        b.start()
-        rec.gate.clear()
-        running = asyncio.create_task(b.submit("a", 1, 10))
-        await wait_until_async(lambda: rec.entered == [["a"]], what='"a" computing')
+        b, running = await _computing(rec, "a", max_queued_views=4, max_batch_views=4)
         full = asyncio.create_task(b.submit("b", 2, 10))
         await wait_until_async(lambda: b.queued_views == 2, what='"b" queued')
         big = asyncio.create_task(b.submit("c", 3, 10))  # 2 + 3 > 4: waits for room
@@ -158,11 +161,7 @@ def test_requests_waiting_for_room_enter_the_queue_in_arrival_order() -> None:
 def test_expired_requests_are_not_computed() -> None:
     async def main() -> tuple[Recorder, list[object]]:
         rec = Recorder()
-        b = _batcher(rec)
-        b.start()
-        rec.gate.clear()
-        running = asyncio.create_task(b.submit("slow", 1, 10))
-        await wait_until_async(lambda: rec.entered == [["slow"]], what='"slow" computing')
+        b, running = await _computing(rec, "slow")
         out = await _submit_all(b, [("late", 1)], timeout=0.05)  # expires behind "slow"
         rec.gate.set()
         await running
