@@ -41,8 +41,8 @@ from service.metrics import Metrics
 from service.stages import Stage
 
 DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at the latest
-# Plan to finish within this fraction of the remaining time: the forecast leaves out what
-# runs on the event loop (receiving and parsing bodies, answering) and the batcher's wait.
+# Plan to finish within this fraction of the remaining time: the margin for the forecast's
+# error (its calibration follows the load with a lag; a burst's first requests teach it late).
 HEADROOM = 0.9
 MAX_RETRY_AFTER_S = 60
 
@@ -173,12 +173,10 @@ class Admission:
         self._backlog()
         self._show_costs()
 
-    def _backlog(self) -> float:
-        """Forecast seconds of the planned work admitted and not yet done."""
-        seconds = self.forecast.seconds(total(t.left for t in self._tickets
-                                              if t.left is not None))
-        self.metrics.backlog.set(seconds)
-        return seconds
+    def _backlog(self) -> None:
+        """Show the forecast seconds of the planned work admitted and not yet done."""
+        self.metrics.backlog.set(self.forecast.seconds(total(t.left for t in self._tickets
+                                                             if t.left is not None)))
 
     def _show_costs(self) -> None:
         for stage, value in self.costs.per_unit.items():

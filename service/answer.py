@@ -54,8 +54,6 @@ class Options:
         return self.answer in ("glb", "obj") or (self.answer == "json" and self.mesh == "glb")
 
 
-
-
 def encode_answer(reconstruction: "Reconstruction", options: Options, info: BatchInfo,
                   model: dict[str, Any], start: float,
                   body_model: "torch.nn.Module") -> tuple[bytes, dict[str, float]]:

@@ -140,8 +140,8 @@ class Forecast:
         return cpu_s / self.forward_cores if stage == "forward" else cpu_s
 
     def ideal(self, work: Mapping[CostStage, float]) -> float:
-        """Seconds for `work` on an ideal machine: the largest of the CPU bound and the two
-        pools' (see the module doc)."""
+        """Seconds for `work` on an ideal machine: the largest of the CPU bound, the two pools'
+        and the event loop's (see the module doc)."""
         total = sum(work.values())
         prepare = sum(v for s, v in work.items() if s in PREPARE_STAGES)
         loop = sum(v for s, v in work.items() if s in LOOP_STAGES)
