@@ -82,6 +82,7 @@ class Ticket:
     planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
     planned_at: float = 0.0  # time.monotonic() of the plan
     ideal_s: float = 0.0  # the forecast's ideal seconds for it then (with the work ahead)
+    ahead_s: float = 0.0  # of which the work ahead of it alone (`Forecast.ideal`)
 
     def remaining(self) -> float:
         return self.deadline - time.monotonic()
@@ -168,7 +169,8 @@ class Admission:
         if ticket.left is not None:
             ticket.left.pop(stage, None)
             if not ticket.left:  # its last stage: the forecast's calibration learns
-                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s)
+                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s,
+                                        ticket.ahead_s)
         self.costs.observe(stage, cpu_s, units, wall_s)
         self._backlog()
         self._show_costs()
@@ -176,7 +178,7 @@ class Admission:
     def _backlog(self) -> None:
         """Show the forecast seconds of the planned work admitted and not yet done."""
         self.metrics.backlog.set(self.forecast.seconds(total(t.left for t in self._tickets
-                                                             if t.left is not None)))
+                                                             if t.left is not None), {}))
 
     def _show_costs(self) -> None:
         for stage, value in self.costs.per_unit.items():
@@ -256,7 +258,7 @@ class Admission:
         guess = self._guess(waiter.declared_bytes, waiter.refined)
         if guess is None or not any(v > 0 for v in before.values()):
             return None  # nothing ahead: it goes in (as `plan` lets a request in alone)
-        forecast = self.forecast.seconds(add(dict(before), guess))
+        forecast = self.forecast.seconds(before, guess)
         remaining = self.timeout_s - (now - waiter.arrived)
         if forecast > HEADROOM * remaining:
             return self._refusal(forecast, remaining, "unread")
@@ -372,7 +374,7 @@ class Admission:
         while True:
             ahead, any_ahead = self._ahead(ticket.deadline)
             remaining = ticket.remaining()
-            ideal = max(self.forecast.ideal(add(ahead, own)), self.forecast.serial(own))
+            ideal = self.forecast.until(ahead, own)
             forecast = self.forecast.calibration * ideal
             if any_ahead and forecast > HEADROOM * remaining:
                 raise self._refusal(forecast, remaining, path.label)
@@ -385,6 +387,7 @@ class Admission:
         ticket.views += views
         ticket.left, ticket.planned = dict(own), dict(own)
         ticket.planned_at, ticket.ideal_s = time.monotonic(), ideal
+        ticket.ahead_s = self.forecast.ideal(ahead)
         self.learn(whole, ticket.declared_bytes, ticket.refined)
         self._backlog()
         self._update()

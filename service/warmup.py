@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 from service.answer import Mesh, Options, encode_measured
 from service.batching import BatchInfo
-from service.forecast import PER_REQUEST, Path, Spent, Work, add
+from service.forecast import MIN_IDEAL_S, PER_REQUEST, PREPARE_STAGES, Path, Spent, Work, add
 from service.pipeline import Received, forward, prepare, runs_detection
 from service.state import ServiceState
 
@@ -31,7 +31,6 @@ VIEW_FILES = tuple(FilePath(__file__).parent / "assets" / f"warmup_view{i}.jpg" 
 _BOX = [0.0, 0.0, 640.0, 480.0]  # the views' size: a given box that is the whole image
 _RUNS = 2  # preparations of the request per prepare thread while the seed measures
 _MAX_SEED_VIEWS = 16  # the seed's batch: UHMR_MAX_BATCH_VIEWS views, at most this many
-_MIN_SEED_S = 0.05  # a loaded run forecast shorter seeds no calibration
 
 
 def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
@@ -46,12 +45,14 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     for boxes, refined, mesh in paths:
         path = Path(detection=runs_detection(predictor, boxes, False, refined),
                     refinement=refined, mesh=mesh != "none")
-        spent, (loaded, wall_s) = _measure(state, predictor, Received(files, boxes, path),
-                                           refined, mesh)
-        # the loaded run's wall against its ideal: the calibration's seed (the paths' mean),
-        # where the run is long enough to say more than its threads' hand-overs
-        ideal = state.admission.forecast.ideal(loaded)
-        if ideal >= _MIN_SEED_S:
+        spent, (loaded, last, wall_s) = _measure(state, predictor,
+                                                 Received(files, boxes, path), refined, mesh)
+        # the loaded run's wall against its ideal (its last step behind the rest): the
+        # calibration's seed (the paths' mean), where the rest is a queue, as for the requests
+        # the calibration learns from
+        ahead = add(dict(loaded), last, -1.0)
+        ideal = state.admission.forecast.until(ahead, last)
+        if state.admission.forecast.ideal(ahead) >= MIN_IDEAL_S:
             ratios.append(wall_s / ideal)
         for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
@@ -66,17 +67,19 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     admission.default_refine = refine and predictor.refiner is not None
     admission.learn(costs.plan(Path(True, True, False), len(files)), size, True)
     admission.learn(costs.plan(Path(False, False, False), len(files)), size, False)
-    logger.info("forecast seeded, CPU ms a view (a request for mesh, respond): %s",
-                ", ".join(f"{stage} {s * 1000:.1f}" for stage, s in seeded.items()))
+    logger.info("forecast seeded, CPU ms a view (a request for mesh, respond): %s; "
+                "calibration %.2f", ", ".join(f"{stage} {s * 1000:.1f}"
+                                              for stage, s in seeded.items()),
+                state.admission.forecast.calibration)
 
 
 def _measure(state: ServiceState, predictor: "Predictor", received: Received, refine: bool,
-             mesh: Mesh) -> tuple[Spent, tuple[Work, float]]:
+             mesh: Mesh) -> tuple[Spent, tuple[Work, Work, float]]:
     """The mean CPU seconds by stage of one request, measured under load: the prepare pool's
     threads each prepare it `_RUNS` times while the inference thread runs a full batch of it
     as each is done (as a burst keeps them busy: on shared or hyper-threaded cores a stage
-    costs more CPU then than alone); and the loaded run's CPU seconds by stage and wall
-    seconds."""
+    costs more CPU then than alone); and the loaded run's CPU seconds by stage, those of its
+    last step (a preparation and the batch after it) and its wall seconds."""
     options = Options(boxes=None, mesh=mesh, refine=None, keypoints=False, accept=None)
     settings = state.settings
     prepared, _ = prepare(predictor, settings, None, received, False, refine)
@@ -96,10 +99,11 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
     for share in shares:
         add(loaded, {s: c for s, (c, _) in share.items()}, copies)
     spent = _mean([f.result()[1] for f in load]) | _mean(shares)
+    last = {s: c * (1 if s in PREPARE_STAGES else copies) for s, (c, _) in spent.items()}
     _, _, encode_s = encode_measured(reconstruction, options, BatchInfo(0.0, 0.0, 1, 1), {},
                                      time.monotonic(), predictor.body)
     spent["mesh" if options.with_mesh else "respond"] = encode_s
-    return spent, (loaded, wall_s)
+    return spent, (loaded, last, wall_s)
 
 
 def _mean(measured: list[Spent]) -> Spent:

@@ -91,15 +91,16 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
     async def main() -> None:
         a = _admission(max_views=100, max_requests=10)
         _seed(a, decoding=0.01, detection=0.09, forward=0.02, refinement=0.04)  # CPU s a view
-        # the default path: 0.16 CPU s a view on 2 cores = 0.08 s a view; the boxes path 0.015
+        # the default path: 0.16 CPU s a view on 2 cores = 0.08 s a view; the boxes path 0.015,
+        # and then a request's own chain: 0.16 and 0.03 s a view
         with a.admit(0, time.monotonic()) as t1:
-            await t1.plan(DEFAULT, 8)  # 0.64 s: nothing ahead, admitted
+            await t1.plan(DEFAULT, 8)  # 0.64 + 1.28 s: nothing ahead, admitted
             with a.admit(0, time.monotonic()) as t2:
                 with pytest.raises(ServiceError, match="deadline") as refused:
-                    await t2.plan(DEFAULT, 4)  # (8 + 4) x 0.08 = 0.96 s > 0.9 x 1 s
+                    await t2.plan(DEFAULT, 2)  # 10 x 0.08 + 2 x 0.16 = 1.12 s > 0.9 x 1 s
                 assert refused.value.headers == {"Retry-After": "1"}
-                await t2.plan(BOXES, 8)  # 0.64 + 8 x 0.015 = 0.76 s fits in 0.9 s
-                assert t2.left == pytest.approx({"decoding": 0.08, "forward": 0.16,
+                await t2.plan(BOXES, 2)  # 0.64 + 2 x 0.015 + 2 x 0.03 = 0.73 s fits in 0.9 s
+                assert t2.left == pytest.approx({"decoding": 0.02, "forward": 0.04,
                                                  "respond": 0.0})
             t1.done("detection", 0.72, 8)  # its detection measured, off the work ahead
             assert "detection" not in (t1.left or {})
@@ -116,8 +117,8 @@ def test_only_work_with_earlier_deadlines_counts_ahead() -> None:
         _seed(a, decoding=0.1)
         now = time.monotonic()
         with a.admit(0, now) as first, a.admit(0, now + 0.5) as later:
-            await later.plan(BOXES, 10)  # 0.5 s, nothing ahead of it
-            await first.plan(BOXES, 10)  # earlier deadline: the later request is not ahead
+            await later.plan(BOXES, 5)  # 0.25 + 0.5 s, nothing planned ahead of it
+            await first.plan(BOXES, 5)  # earlier deadline: the later request is not ahead
             assert first.left is not None
 
     asyncio.run(main())
@@ -130,9 +131,9 @@ def test_the_retry_after_is_when_the_work_ahead_has_drained() -> None:
         with a.admit(0, time.monotonic()) as t1, a.admit(0, time.monotonic()) as t2:
             await t1.plan(BOXES, 50)  # 5 s of work
             with pytest.raises(ServiceError) as refused:
-                await t2.plan(BOXES, 1)  # 5.1 s forecast, 0.9 s of it fits
+                await t2.plan(BOXES, 1)  # 5.1 s, then its own 0.2 s: 5.3 s, 0.9 s of it fits
             wait = float(refused.value.headers["Retry-After"])
-            assert wait == pytest.approx(5.1 - HEADROOM * 1.0, abs=1.0)  # ceil, and timing
+            assert wait == pytest.approx(5.3 - HEADROOM * 1.0, abs=1.0)  # ceil, and timing
 
     asyncio.run(main())
 
@@ -145,7 +146,7 @@ def test_the_door_refuses_by_a_typical_plan_before_the_body_is_read() -> None:
         with a.admit(0, time.monotonic()) as t1:
             await t1.plan(BOXES, 5)  # a typical request: 0.5 s
             with pytest.raises(ServiceError, match="deadline"):
-                await a.wait_for_room(0, time.monotonic())  # 0.5 + 0.5 s > 0.9 s
+                await a.wait_for_room(0, time.monotonic())  # 0.5 + 0.5 s, + 1 s of its own
         assert a.metrics.admissions.labels(path="unread", outcome="rejected")._value.get() == 1
 
     asyncio.run(main())
