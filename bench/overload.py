@@ -77,13 +77,16 @@ def bodies(pool: list[list[View]], path: str) -> list[Body]:
     return out
 
 
-async def post(port: int, body: Body) -> tuple[int, dict[str, str], float]:
+async def post(port: int, body: Body, expect: bool = False) -> tuple[int, dict[str, str], float]:
     """POST one request on a connection of its own; (status, headers, the seconds its
     connection took to open), status 0 on a transport error.
 
     A plain asyncio client: it writes the request and reads the answer at the same time, so a
     refusal sent before the body was read (the door's 429) arrives at once, as it does for a
     client that reads while it sends (as curl does); httpx reads only after sending all.
+    `expect`: it sends ``Expect: 100-continue`` and the body only after the server's ``100
+    Continue`` (uvicorn sends it when the app first reads the body), so a refused body is
+    never sent.
     """
     start = time.monotonic()
     try:
@@ -93,15 +96,14 @@ async def post(port: int, body: Body) -> tuple[int, dict[str, str], float]:
     connect_s = time.monotonic() - start
     head = (f"POST /reconstruct?{urlencode(body.params)} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
             f"Content-Type: {body.content_type}\r\nContent-Length: {len(body.content)}\r\n"
-            "Connection: close\r\n\r\n").encode()
-    writer.write(head + body.content)
+            + "Expect: 100-continue\r\n" * expect + "Connection: close\r\n\r\n").encode()
+    writer.write(head if expect else head + body.content)
     sending = asyncio.create_task(writer.drain())
     try:
-        status = int((await reader.readline()).split()[1])
-        headers = {}
-        while (line := await reader.readline()) not in (b"\r\n", b""):
-            name, _, value = line.decode("latin-1").partition(":")
-            headers[name.strip().lower()] = value.strip()
+        status, headers = await _answer_head(reader)
+        if status == 100:
+            writer.write(body.content)
+            status, headers = await _answer_head(reader)
         await reader.readexactly(int(headers.get("content-length", "0")))
     except (OSError, IndexError, ValueError, asyncio.IncompleteReadError):
         return 0, {}, connect_s
@@ -109,6 +111,16 @@ async def post(port: int, body: Body) -> tuple[int, dict[str, str], float]:
         sending.cancel()
         writer.close()
     return status, headers, connect_s
+
+
+async def _answer_head(reader: asyncio.StreamReader) -> tuple[int, dict[str, str]]:
+    """An answer's status line and headers."""
+    status = int((await reader.readline()).split()[1])
+    headers = {}
+    while (line := await reader.readline()) not in (b"\r\n", b""):
+        name, _, value = line.decode("latin-1").partition(":")
+        headers[name.strip().lower()] = value.strip()
+    return status, headers
 
 
 @dataclass
@@ -179,7 +191,8 @@ HEAD = ["path", "burst", "capacity req/s", "target 200s", "200", "429", "504", "
         "forecast error (measured / forecast CPU s)", "targets met"]
 
 
-async def closed_loop(port: int, requests: list[Body], clients: int, seconds: float) -> float:
+async def closed_loop(port: int, requests: list[Body], clients: int, seconds: float,
+                      expect: bool = False) -> float:
     """Requests answered 200 per second by `clients` closed-loop clients."""
     done = 0
     stop = time.monotonic() + seconds
@@ -188,7 +201,7 @@ async def closed_loop(port: int, requests: list[Body], clients: int, seconds: fl
         nonlocal done
         i = k
         while time.monotonic() < stop:
-            status, headers, _ = await post(port, requests[i % len(requests)])
+            status, headers, _ = await post(port, requests[i % len(requests)], expect)
             if status == 200:
                 done += 1
             elif status == 429:
@@ -200,12 +213,13 @@ async def closed_loop(port: int, requests: list[Body], clients: int, seconds: fl
     return done / (time.monotonic() - start)
 
 
-async def burst(port: int, requests: list[Body], size: int) -> tuple[list[Outcome], float]:
+async def burst(port: int, requests: list[Body], size: int, expect: bool = False
+                ) -> tuple[list[Outcome], float]:
     start = time.monotonic()
 
     async def one(i: int) -> Outcome:
         t = time.monotonic()
-        status, _, connect_s = await post(port, requests[i % len(requests)])
+        status, _, connect_s = await post(port, requests[i % len(requests)], expect)
         return Outcome(i, status, time.monotonic() - t, connect_s)
 
     outcomes = await asyncio.gather(*(one(i) for i in range(size)))
@@ -260,7 +274,7 @@ def run_path(path: str, pool: list[list[View]], sizes: list[int], args: argparse
     def fire(port: int, size: int, label: str, capacity: float, pid: int) -> None:
         url = f"http://127.0.0.1:{port}"
         before = httpx.get(url + "/metrics", timeout=10).text
-        outcomes, wall = asyncio.run(burst(port, requests, size))
+        outcomes, wall = asyncio.run(burst(port, requests, size, args.expect_continue))
         time.sleep(0.5)
         after = httpx.get(url + "/metrics", timeout=10).text
         row = Row(label, size, capacity, timeout, outcomes, wall, rss_mib(pid, "VmHWM"),
@@ -272,7 +286,7 @@ def run_path(path: str, pool: list[list[View]], sizes: list[int], args: argparse
     proc = start_server("on", port, env, code)
     try:
         capacity = asyncio.run(closed_loop(port, requests, args.capacity_clients,
-                                           args.capacity_s))
+                                           args.capacity_s, args.expect_continue))
         for size in sizes:
             time.sleep(args.gap_s)
             fire(port, size, path, capacity, proc.pid)
@@ -304,6 +318,8 @@ def main() -> int:
     parser.add_argument("--torch-threads", default="2")
     parser.add_argument("--code", type=Path, default=ROOT,
                         help="the checkout the servers run (e.g. a worktree of main: before)")
+    parser.add_argument("--expect-continue", action="store_true",
+                        help="clients send Expect: 100-continue (a refused body is never sent)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
@@ -320,7 +336,9 @@ def main() -> int:
     text = (f"Machine: {machine()}. Views: {source}, {VIEWS} a request. Settings: "
             + ", ".join(f"{k}={v}" for k, v in SETTINGS.items())
             + f", UHMR_TORCH_THREADS={args.torch_threads}. Capacity: {args.capacity_clients} "
-            f"closed-loop clients for {args.capacity_s:g} s.\n\n" + "\n".join(lines) + "\n")
+            f"closed-loop clients for {args.capacity_s:g} s."
+            + " Clients send Expect: 100-continue." * args.expect_continue + "\n\n"
+            + "\n".join(lines) + "\n")
     if args.out is not None:
         args.out.write_text(text)
     print(text)
