@@ -82,7 +82,6 @@ class Ticket:
     planned: Work = field(default_factory=dict)  # the whole plan, for the forecast's error
     planned_at: float = 0.0  # time.monotonic() of the plan
     ideal_s: float = 0.0  # the forecast's ideal seconds for it then (with the work ahead)
-    ahead_s: float = 0.0  # of which the work ahead of it alone (`Forecast.ideal`)
 
     def remaining(self) -> float:
         return self.deadline - time.monotonic()
@@ -169,8 +168,7 @@ class Admission:
         if ticket.left is not None:
             ticket.left.pop(stage, None)
             if not ticket.left:  # its last stage: the forecast's calibration learns
-                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s,
-                                        ticket.ahead_s)
+                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s)
         self.costs.observe(stage, cpu_s, units, wall_s)
         self._backlog()
         self._show_costs()
@@ -387,7 +385,6 @@ class Admission:
         ticket.views += views
         ticket.left, ticket.planned = dict(own), dict(own)
         ticket.planned_at, ticket.ideal_s = time.monotonic(), ideal
-        ticket.ahead_s = self.forecast.ideal(ahead)
         self.learn(whole, ticket.declared_bytes, ticket.refined)
         self._backlog()
         self._update()

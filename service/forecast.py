@@ -25,18 +25,18 @@ the parallelism that runs them:
 the largest of the four (`Forecast.ideal`). A request behind a queue is done once the work
 ahead and its own are (that bound), and its own stages have then still run one after another:
 a pipeline drains a queue at its throughput and adds one request's latency (`Forecast.until`:
-the bound plus the request's own chain, `Forecast.serial`). That ideal time, times the
-forecast's calibration (`Forecast.calibration`), is the forecast: the wall seconds the planned
-requests took from their plan to their last stage over the ideal seconds forecast for them
-then (`service.admission`), a ratio of sums that forgets over `MEMORY_S` ideal seconds (a
-request behind a longer queue weighs more), seeded by the warm-up's loaded run. It holds what
-the ideal times leave out, whatever its cause: the event loop receiving and parsing bodies,
-the batcher's wait, the GIL, a client or another process on the same cores. Only requests
-planned behind a queue (`MIN_IDEAL_S` of work ahead) teach it, as only they can be refused by
-it: one planned alone overlaps the bound and its chain, which are the same work then. On the
-default path (bench/results/overload.md) requests behind a closed loop's queue took 1.09-1.11
-wall seconds per such ideal second and those behind a burst's 1.09-1.14; with the bound alone
-(the chain left out) 1.46-1.49 and 1.19-1.24, so a closed loop's calibration made a burst's
+the bound plus the request's own chain, `Forecast.serial`; a request with nothing ahead, its
+chain alone). That ideal time, times the forecast's calibration (`Forecast.calibration`), is
+the forecast: the wall seconds the planned requests took from their plan to their last stage
+over the ideal seconds forecast for them then (`service.admission`), a ratio of sums that
+forgets over `MEMORY_S` ideal seconds (a request behind a longer queue weighs more; one
+forecast under `MIN_IDEAL_S`, whose wall is mostly fixed delays, is not counted), seeded by
+the warm-up's loaded run. It holds what the ideal times leave out, whatever its cause: the
+event loop receiving and parsing bodies, the batcher's wait, the GIL, a client or another
+process on the same cores. On the default path (bench/results/overload.md) requests behind a
+closed loop's queue took 1.08-1.16 wall seconds per such ideal second, those behind a burst's
+1.09-1.15 and those with nothing ahead 1.04-1.28; with the bound alone (the chain left out)
+the first two took 1.46-1.49 and 1.19-1.24, so a closed loop's calibration made a burst's
 forecast 20% too long.
 Admission compares the forecast with the request's remaining time (`service.admission`).
 """
@@ -57,7 +57,7 @@ LOOP_STAGES: frozenset[CostStage] = frozenset({"receiving"})  # on the event loo
 SMOOTHING = 0.2  # weight of a new measurement in a moving average
 MAX_CALIBRATION = 8.0  # the calibration stays within [1/8, 8]
 MEMORY_S = 10.0  # the calibration forgets over this many ideal seconds of planned requests
-MIN_IDEAL_S = 0.1  # a request planned behind less work ahead does not calibrate
+MIN_IDEAL_S = 0.1  # a request forecast shorter does not calibrate (its fixed delays dominate)
 PRIOR_S = 2.0  # the weight, in ideal seconds, of the calibration's start (1, or the seed)
 
 Work = dict[CostStage, float]  # CPU seconds by stage
@@ -165,8 +165,10 @@ class Forecast:
 
     def until(self, ahead: Mapping[CostStage, float], own: Mapping[CostStage, float]) -> float:
         """Ideal seconds until a request's `own` work is done behind the work `ahead` of it, run
-        in deadline order: both over the machine's parallelism, then its own chain (see the
-        module doc)."""
+        in deadline order: both over the machine's parallelism, then its own chain; with
+        nothing ahead, its chain (see the module doc)."""
+        if not any(v > 0 for v in ahead.values()):
+            return self.serial(own)
         return self.ideal(add(dict(ahead), own)) + self.serial(own)
 
     def seconds(self, ahead: Mapping[CostStage, float], own: Mapping[CostStage, float]
@@ -174,11 +176,10 @@ class Forecast:
         """`until`, on this machine: times the calibration."""
         return self.calibration * self.until(ahead, own)
 
-    def calibrate(self, wall_s: float, ideal_s: float, ahead_s: float) -> None:
-        """A request forecast at `ideal_s` ideal seconds, `ahead_s` of them the work ahead of it
-        (`ideal`), took `wall_s`: the calibration learns it, in proportion to `ideal_s`, when
-        it was planned behind a queue (`ahead_s` from `MIN_IDEAL_S` on)."""
-        if ahead_s >= MIN_IDEAL_S:
+    def calibrate(self, wall_s: float, ideal_s: float) -> None:
+        """A request forecast at `ideal_s` ideal seconds took `wall_s`: the calibration
+        learns it, in proportion to `ideal_s` (from `MIN_IDEAL_S` on)."""
+        if ideal_s >= MIN_IDEAL_S:
             keep = math.exp(-ideal_s / MEMORY_S)
             self._wall_s = keep * self._wall_s + wall_s
             self._ideal_s = keep * self._ideal_s + ideal_s

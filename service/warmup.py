@@ -11,7 +11,9 @@ these views, by their bytes, are the door's first guesses of a request (`Admissi
 """
 
 import logging
+import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import as_completed
 from pathlib import Path as FilePath
 from typing import TYPE_CHECKING
@@ -48,11 +50,10 @@ def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
         spent, (loaded, last, wall_s) = _measure(state, predictor,
                                                  Received(files, boxes, path), refined, mesh)
         # the loaded run's wall against its ideal (its last step behind the rest): the
-        # calibration's seed (the paths' mean), where the rest is a queue, as for the requests
-        # the calibration learns from
-        ahead = add(dict(loaded), last, -1.0)
-        ideal = state.admission.forecast.until(ahead, last)
-        if state.admission.forecast.ideal(ahead) >= MIN_IDEAL_S:
+        # calibration's seed (the paths' mean), where the run is as long as the requests the
+        # calibration learns from
+        ideal = state.admission.forecast.until(add(dict(loaded), last, -1.0), last)
+        if ideal >= MIN_IDEAL_S:
             ratios.append(wall_s / ideal)
         for stage, (cpu_s, wall_s) in spent.items():
             units = 1 if stage in PER_REQUEST else len(files)
@@ -83,6 +84,7 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
     options = Options(boxes=None, mesh=mesh, refine=None, keypoints=False, accept=None)
     settings = state.settings
     prepared, _ = prepare(predictor, settings, None, received, False, refine)
+    _on_every_thread(state, prepare, predictor, settings, None, received, False, refine)
     # a full batch, as under the load where the forecast decides (batched views cost less)
     copies = max(1, min(settings.max_batch_views, _MAX_SEED_VIEWS) // len(received.files))
     start = time.monotonic()
@@ -104,6 +106,21 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
                                      time.monotonic(), predictor.body)
     spent["mesh" if options.with_mesh else "respond"] = encode_s
     return spent, (loaded, last, wall_s)
+
+
+def _on_every_thread(state: ServiceState, fn: Callable[..., object], *args: object) -> None:
+    """Run ``fn(*args)`` once on each prepare thread, unmeasured: each thread has its own
+    keypoint interpreter (`model.keypoints.runtime`), whose first run builds it (at 1.5-2x a
+    run's CPU, the cold default path's detection was seeded that much too high)."""
+    threads = state.prepare_pool.threads
+    together = threading.Barrier(threads)
+
+    def once() -> None:
+        fn(*args)
+        together.wait(timeout=120)  # holds each thread until all have run it: one each
+
+    for future in [state.prepare_pool.submit(once) for _ in range(threads)]:
+        future.result()
 
 
 def _mean(measured: list[Spent]) -> Spent:

@@ -274,8 +274,8 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
                            timeout=30)
             assert r.status_code == 200, r.text
         learned = state.admission.costs.per_unit["detection"]
-        # the wall seconds per ideal second the forecast will use: the warm-up's seed (the
-        # requests above, served one at a time, were planned alone and do not teach it)
+        # the wall seconds a request took per ideal second, served one at a time: on a shared
+        # machine its thread gets less than a core, which the forecast has learned
         calibration = state.admission.forecast.calibration
         assert learned > 0.8 * burn_s
         decoded_before = counts["decoded"]

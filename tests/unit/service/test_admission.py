@@ -94,7 +94,7 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
         # the default path: 0.16 CPU s a view on 2 cores = 0.08 s a view; the boxes path 0.015,
         # and then a request's own chain: 0.16 and 0.03 s a view
         with a.admit(0, time.monotonic()) as t1:
-            await t1.plan(DEFAULT, 8)  # 0.64 + 1.28 s: nothing ahead, admitted
+            await t1.plan(DEFAULT, 8)  # its chain, 1.28 s: nothing ahead, admitted
             with a.admit(0, time.monotonic()) as t2:
                 with pytest.raises(ServiceError, match="deadline") as refused:
                     await t2.plan(DEFAULT, 2)  # 10 x 0.08 + 2 x 0.16 = 1.12 s > 0.9 x 1 s
@@ -117,7 +117,7 @@ def test_only_work_with_earlier_deadlines_counts_ahead() -> None:
         _seed(a, decoding=0.1)
         now = time.monotonic()
         with a.admit(0, now) as first, a.admit(0, now + 0.5) as later:
-            await later.plan(BOXES, 5)  # 0.25 + 0.5 s, nothing planned ahead of it
+            await later.plan(BOXES, 5)  # its chain, 0.5 s: the one ahead has no plan or guess
             await first.plan(BOXES, 5)  # earlier deadline: the later request is not ahead
             assert first.left is not None
 

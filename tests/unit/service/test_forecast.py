@@ -32,12 +32,12 @@ def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations()
     assert f.seconds({"detection": 1.0}, {}) == pytest.approx(1.0)  # one thread, one core
     f.seed_calibration(3.0)  # what was forecast at 1 s took 3 s
     assert f.seconds({"detection": 1.0}, {}) == pytest.approx(3.0)
-    f.calibrate(0.5, 0.2, 0.0)  # planned alone: its bound and chain overlap, not counted
+    f.calibrate(0.5, 0.01)  # forecast short, its wall mostly fixed delays: not counted
     assert f.calibration == pytest.approx(3.0)
     for _ in range(20):  # requests behind queues, at 1.5 s a second: it learns them
-        f.calibrate(3.0, 2.0, 1.5)
+        f.calibrate(3.0, 2.0)
     assert f.calibration == pytest.approx(1.5, rel=0.05)
-    f.calibrate(1e6, 1.0, 0.5)  # bounded
+    f.calibrate(1e6, 1.0)  # bounded
     assert f.calibration == MAX_CALIBRATION
     assert f.serial({"detection": 1.0}) == pytest.approx(1.0)  # the ideal, uncalibrated
 
@@ -56,7 +56,7 @@ def test_a_request_behind_a_queue_is_done_after_the_bound_and_its_own_chain() ->
     ahead = {"detection": 3.0, "forward": 3.0}  # 6 CPU s ahead: 3 s on 2 cores
     own = {"detection": 0.2, "forward": 0.2}  # its chain: 0.2 + 0.2 / 2 cores
     assert f.until(ahead, own) == pytest.approx((6.4 / 2) + 0.3)
-    assert f.until({}, own) == pytest.approx(0.2 + 0.3)  # alone, the same work counted twice
+    assert f.until({}, own) == pytest.approx(0.3)  # nothing ahead: its chain alone
     f.seed_calibration(2.0)
     assert f.seconds(ahead, own) == pytest.approx(2.0 * 3.5)
 
