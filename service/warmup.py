@@ -1,11 +1,11 @@
 """The forecast's seed: every stage's cost measured at start-up, before the first request.
 
 `seed_forecast` runs the service's own steps (`service.pipeline.prepare`, `forward`,
-`service.answer.encode_measured`) on two views of a person shipped with the service
-(`VIEW_FILES`: renders of the default body, see service/assets/README.md) on each path (boxes
-given, parameters only; detection, with refinement where the predictor has a keypoint model,
-and a mesh answer), under load: every prepare thread preparing while the inference thread runs
-a full batch as each is done. The mean CPU seconds seed the stages (`Admission.seed`), so the
+`service.answer.encode_measured`) on four views (twice each of two views of a person shipped
+with the service, `VIEW_FILES`: renders of the default body, see service/assets/README.md) on
+each path (boxes given, parameters only; detection, with refinement where the predictor has a
+keypoint model, and a mesh answer), under load: every prepare thread preparing while the
+inference thread runs a full batch as each is done. The mean CPU seconds seed the stages (`Admission.seed`), so the
 first burst is admitted by what its path costs on a busy machine; the two paths' plans for
 these views, by their bytes, are the door's first guesses of a request (`Admission.learn`).
 """
@@ -38,7 +38,10 @@ _MAX_SEED_VIEWS = 16  # the seed's batch: UHMR_MAX_BATCH_VIEWS views, at most th
 def seed_forecast(state: ServiceState, predictor: "Predictor") -> None:
     """Measure every stage on the warm-up views and seed the admission's costs (on the
     inference thread, before /ready; `state.predictor` is `predictor`)."""
-    files = [p.read_bytes() for p in VIEW_FILES]
+    # each shipped view twice: a refined request of 4 views runs the fit's consistency check
+    # (from 3 views, `RefineConfig.consistency_min_views`) as a multi-view request does; 2
+    # views alone seeded the refinement at half its cost a view in 4-view requests
+    files = [p.read_bytes() for p in VIEW_FILES] * 2
     refine = predictor.keypoints is not None
     paths: list[tuple[list[list[float]] | None, bool, Mesh]] = [
         ([_BOX] * len(files), False, "none"), (None, refine, "glb")]
