@@ -5,9 +5,10 @@
 with the service, `VIEW_FILES`: renders of the default body, see service/assets/README.md) on
 each path (boxes given, parameters only; detection, with refinement where the predictor has a
 keypoint model, and a mesh answer), under load: every prepare thread preparing while the
-inference thread runs a full batch as each is done. The mean CPU seconds seed the stages (`Admission.seed`), so the
-first burst is admitted by what its path costs on a busy machine; the two paths' plans for
-these views, by their bytes, are the door's first guesses of a request (`Admission.learn`).
+inference thread runs a full batch as each is done. The mean CPU seconds seed the stages
+(`Admission.seed`), so the first burst is admitted by what its path costs on a busy machine;
+the two paths' plans for these views, by their bytes, are the door's first guesses of a
+request (`Admission.learn`).
 """
 
 import logging
