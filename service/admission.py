@@ -42,8 +42,9 @@ from service.stages import Stage
 
 DEADLINE_MARGIN_S = 0.05  # the door's 504 comes this long after the deadline at the latest
 # Plan to finish within this fraction of the remaining time: the margin for the forecast's
-# error (its calibration follows the load with a lag; a burst's first requests teach it late).
-HEADROOM = 0.9
+# error (its calibration follows the load with a lag, and on a shared machine a burst's stages
+# ran up to 1.8x the CPU just learned; at 0.9, 504s in 6 of 16 bursts, bench/results/overload.md).
+HEADROOM = 0.75
 MAX_RETRY_AFTER_S = 60
 
 
