@@ -114,8 +114,8 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
 
 def _on_every_thread(state: ServiceState, fn: Callable[..., object], *args: object) -> None:
     """Run ``fn(*args)`` once on each prepare thread, unmeasured: each thread has its own
-    keypoint interpreter (`model.keypoints.runtime`), whose first run builds it (at 1.5-2x a
-    run's CPU, the cold default path's detection was seeded that much too high)."""
+    keypoint interpreter (`model.keypoints.runtime`), whose first run builds it: built inside
+    the measured load, it seeded the default path's detection at 1.5-1.9x its cost."""
     threads = state.prepare_pool.threads
     together = threading.Barrier(threads)
 
