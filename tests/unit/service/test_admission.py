@@ -97,9 +97,9 @@ def test_the_forecast_refuses_what_would_miss_its_deadline() -> None:
             await t1.plan(DEFAULT, 8)  # its chain, 1.28 s: nothing ahead, admitted
             with a.admit(0, time.monotonic()) as t2:
                 with pytest.raises(ServiceError, match="deadline") as refused:
-                    await t2.plan(DEFAULT, 2)  # 10 x 0.08 + 2 x 0.16 = 1.12 s > 0.9 x 1 s
+                    await t2.plan(DEFAULT, 2)  # 10 x 0.08 + 2 x 0.16 = 1.12 s > 0.75 x 1 s
                 assert refused.value.headers == {"Retry-After": "1"}
-                await t2.plan(BOXES, 2)  # 0.64 + 2 x 0.015 + 2 x 0.03 = 0.73 s fits in 0.9 s
+                await t2.plan(BOXES, 2)  # 0.64 + 2 x 0.015 + 2 x 0.03 = 0.73 s fits in 0.75 s
                 assert t2.left == pytest.approx({"decoding": 0.02, "forward": 0.04,
                                                  "respond": 0.0})
             t1.done("detection", 0.72, 8)  # its detection measured, off the work ahead
@@ -131,7 +131,7 @@ def test_the_retry_after_is_when_the_work_ahead_has_drained() -> None:
         with a.admit(0, time.monotonic()) as t1, a.admit(0, time.monotonic()) as t2:
             await t1.plan(BOXES, 50)  # 5 s of work
             with pytest.raises(ServiceError) as refused:
-                await t2.plan(BOXES, 1)  # 5.1 s, then its own 0.2 s: 5.3 s, 0.9 s of it fits
+                await t2.plan(BOXES, 1)  # 5.1 s, then its own 0.2 s: 5.3 s, 0.75 s of it fits
             wait = float(refused.value.headers["Retry-After"])
             assert wait == pytest.approx(5.3 - HEADROOM * 1.0, abs=1.0)  # ceil, and timing
 
