@@ -88,7 +88,8 @@ def _measure(state: ServiceState, predictor: "Predictor", received: Received, re
     options = Options(boxes=None, mesh=mesh, refine=None, keypoints=False, accept=None)
     settings = state.settings
     prepared, _ = prepare(predictor, settings, None, received, False, refine)
-    _on_every_thread(state, prepare, predictor, settings, None, received, False, refine)
+    if received.path.detection:  # the keypoint interpreters, built before the load is timed
+        _on_every_thread(state, prepare, predictor, settings, None, received, False, refine)
     # a full batch, as under the load where the forecast decides (batched views cost less)
     copies = max(1, min(settings.max_batch_views, _MAX_SEED_VIEWS) // len(received.files))
     start = time.monotonic()
