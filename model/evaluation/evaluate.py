@@ -349,8 +349,7 @@ def _run(args: argparse.Namespace) -> int:
     device = torch.device("cuda" if args.device == "cuda" or (
         args.device == "auto" and torch.cuda.is_available()) else "cpu")
     model, meta = load_model(args.checkpoint, args.official, args.official_config)
-    model.to(device)
-    body = build_body(args.body_model).to(device)
+    model, body = model.to(device), build_body(args.body_model).to(device)
     refine = refines(args.refine)
     if refine and args.oracle:
         raise EvaluationError("--refine and --oracle do not combine: choose one")
@@ -373,7 +372,8 @@ def _run(args: argparse.Namespace) -> int:
         if refine and args.refine == "gt":
             refiner = GtKeypointRefiner(body, noise)
         elif detector is not None:  # BlazePose reads the stored crops, sharper than the input
-            refiner = DetectorKeypointRefiner(body, detector, dataset, open_dataset(path))
+            refiner = DetectorKeypointRefiner(body, detector, dataset, open_dataset(path),
+                                              network=model)
         results[name] = evaluate_views(model, body, dataset, config.views, config,
                                        device, progress=not args.no_progress, desc=name,
                                        oracle=args.oracle, refiner=refiner)

@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from model.body.smpl import SMPL
     from model.inference.detection import KeypointDetector, Pose
     from model.inference.outputs import ViewKeypoints
-    from model.networks.uhmr import UHMROutput
+    from model.networks.uhmr import UHMR, UHMROutput
     from model.refine import RefineConfig
 
 # `uhmr eval --refine`: where the keypoints come from (none: the network's estimate only)
@@ -287,14 +287,16 @@ class DetectorKeypointRefiner:
         dataset: the evaluated dataset (for the crops BlazePose reads).
         images: the same samples at another crop size (e.g. the stored size, sharper than the
             network's input) to read the keypoints from; None = the network's crops.
-        config: the fit's settings (default: the Predictor's, `RefineConfig()`).
+        config: the fit's settings (default: the Predictor's, `detector_refine_config`).
+        network: the network evaluated, whose single-view bodies the consistency check
+            weighs as the Predictor does (`model.inference.disagreement`); None: not weighed.
     """
 
     mode = "detector"
 
     def __init__(self, body: "SMPL", detector: "KeypointDetector", dataset: MultiViewDataset,
                  images: MultiViewDataset | None = None,
-                 config: "RefineConfig | None" = None) -> None:
+                 config: "RefineConfig | None" = None, network: "UHMR | None" = None) -> None:
         from model.inference.refinement import KeypointStage
         from model.keypoints.joint_map import BLAZEPOSE_NAMES, load_joint_map
 
@@ -309,6 +311,7 @@ class DetectorKeypointRefiner:
         self.detector = detector
         self.dataset = dataset
         self.images = images
+        self.network, self.body = network, body
         self.cache: dict[tuple[int, int], ViewKeypoints | None] = {}
 
     def detect(self, index: int, views: Sequence[int]) -> list["ViewKeypoints | None"]:
@@ -335,12 +338,11 @@ class DetectorKeypointRefiner:
                  batch: MultiViewBatch, out: "UHMROutput") -> RefinedBatch:
         from model.inference.batch import BatchEstimate
         from model.inference.cameras import CropFrames
+        from model.inference.disagreement import forward_with_disagreement
         from model.inference.prepared import PreparedRequest, PreparedView
         from model.inference.refinement import refine
 
-        center, size = crop_boxes(batch)
-        size_px = int(batch.images.shape[-1])
-        requests = []
+        (center, size), size_px, requests = crop_boxes(batch), int(batch.images.shape[-1]), []
         for i, p in enumerate(plans):
             seen = self.detect(p.index, p.views)
             views = tuple(PreparedView(
@@ -356,20 +358,18 @@ class DetectorKeypointRefiner:
         def f64(x: torch.Tensor) -> torch.Tensor:  # the Predictor's refinement: float64, CPU
             return x.detach().to("cpu", torch.float64)
 
+        apart = None if self.network is None else forward_with_disagreement(
+            self.network, batch.images, batch.view_mask, self.body)[1]
         network = BatchEstimate(f64(out.betas), f64(out.body_pose), f64(out.global_orient),
-                                f64(out.cam))
+                                f64(out.cam), apart)
         frames = CropFrames.of(f64(center), f64(size), f64(batch.image_size))
         refined = refine(self.stage, requests, network, frames, batch.view_mask.cpu())
         b, v = batch.view_mask.shape
         # how far the keypoints are from the true joints they name (a diagnostic)
         true_px = center[:, :, None] + size[..., None, None] * batch.gt_joints2d  # (B, V, 17, 2)
-        kp_error = torch.full((b, v), float("nan"))
-        kp_swapped = torch.full((b, v), float("nan"))
-        consistent = torch.full((b, v), float("nan"))
-        has = torch.zeros(b, v, dtype=torch.bool)
-        applied = torch.zeros(b, v, dtype=torch.bool)
-        before = torch.full((b, v), float("nan"))
-        after = torch.full((b, v), float("nan"))
+        kp_error, kp_swapped, consistent, before, after = (
+            torch.full((b, v), float("nan")) for _ in range(5))
+        has, applied = torch.zeros(b, v, dtype=torch.bool), torch.zeros(b, v, dtype=torch.bool)
         body_applied = torch.zeros(b, dtype=torch.bool)
         time_ms = 0.0
         for i, report in enumerate(refined.reports):

@@ -36,6 +36,9 @@ class BatchEstimate:
     body_pose: torch.Tensor  # (B, 23, 3, 3) parent-relative rotations
     global_orient: torch.Tensor  # (B, V, 3, 3) root orientation in each view's camera
     cam: torch.Tensor  # (B, V, 3) weak-perspective (s, tx, ty) of each view's crop
+    # (B, V) mm each view's single-view body against the fused one (`model.inference.
+    # disagreement`), for the refinement's consistency check; None: not computed
+    disagreement_mm: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -43,6 +44,7 @@ from model.inference.batch import BatchEstimate, PackedBatch, pack
 from model.inference.boxes import Box, as_box
 from model.inference.choices import Precision, RefineMode, should_refine
 from model.inference.detection import KEYPOINT_MAX_SIDE, build_detectors
+from model.inference.disagreement import forward_with_disagreement
 from model.inference.errors import InferenceError
 from model.inference.images import MIN_IMAGE_SIDE_PX, decode_image
 from model.inference.loading import LoadedModel, autocast_dtype, load_model
@@ -352,27 +354,35 @@ class Predictor:
         step = mark if mark is not None else _no_mark
         step("forward")
         batch = pack(requests, self.input_size)
-        network = self.forward(batch)
+        network = self.forward(batch, disagreement=self.judges_views(requests))
         step("refinement")
         refined = refine(self.refiner, requests, network, batch.frames, batch.view_mask)
         step("forward")
         posed = pose(self.body, self.device, refined.estimate, batch.frames)
         return unpack(requests, refined, posed, batch.frames, self._faces)
 
-    def forward(self, batch: PackedBatch) -> BatchEstimate:
+    def judges_views(self, requests: Sequence[PreparedRequest]) -> bool:
+        """Whether some request's refinement may judge its views' consistency (it then
+        needs each view's single-view body, `model.inference.disagreement`)."""
+        least = self.refiner.refiner.config.consistency_min_views if self.refiner else 0
+        return self.refiner is not None and any(
+            r.refine and r.num_views >= least for r in requests)
+
+    def forward(self, batch: PackedBatch, disagreement: bool = False) -> BatchEstimate:
         """The network on a packed batch, on the device in the Predictor's precision; its
-        estimate comes back in float64 on the CPU, whatever that precision."""
+        estimate comes back in float64 on the CPU, whatever that precision; with
+        `disagreement`, each view's single-view body against the fused one too."""
         images, view_mask = batch.images.to(self.device), batch.view_mask.to(self.device)
-        if self._autocast is None:  # float32: the weights' own precision, no autocast
-            out = self.network(images, view_mask)
-        else:
-            with torch.autocast(self.device.type, dtype=self._autocast):
-                out = self.network(images, view_mask)
+        with (nullcontext() if self._autocast is None  # float32: the weights' own, no autocast
+              else torch.autocast(self.device.type, dtype=self._autocast)):
+            out, apart = (forward_with_disagreement(self.network, images, view_mask, self.body)
+                          if disagreement else (self.network(images, view_mask), None))
         return BatchEstimate(
             betas=out.betas.double().cpu(),  # (B, 10)
             body_pose=out.body_pose.double().cpu(),  # (B, 23, 3, 3)
             global_orient=out.global_orient.double().cpu(),  # (B, V, 3, 3)
             cam=out.cam.double().cpu(),  # (B, V, 3)
+            disagreement_mm=apart,  # (B, V) or None
         )
 
     def predict(

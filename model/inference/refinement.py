@@ -19,6 +19,7 @@ both estimates alike. Nothing is changed in place: `refine` returns a new estima
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -72,14 +73,18 @@ def detector_refine_config() -> RefineConfig:
     "Detector keypoints: the levers"): each view's left/right sides chosen by the other views'
     fit before the first step (requests of 2 or more fitted views), confidence squared in the
     weights, a final robust scale of 0.03 of the view's size, views the other views' body
-    cannot explain left out of it (`RefinementReport` ``consistent``; the held-out thresholds
-    at 3 and at 4 or more fitted views flag 2% of the views of one person on renders:
+    cannot explain left out of it (`RefinementReport` ``consistent``: the held-out residual
+    against a threshold at 3 and at 4 or more fitted views, scaled by the view's single-view
+    body's disagreement with the fused one and BlazePose's pose and person scores, a logistic
+    fit that flags 2% of the views of one person on two render sets:
     `bench/results/consistency.md`), and BlazePose's points moved by their view's
     pitch-dependent shift (`model.keypoints.pitch_correction`)."""
     from model.refine import RefineConfig
 
     return RefineConfig(swap_at=(0,), swap_min_views=2, confidence_power=2.0, robust_scale=0.03,
-                        consistency_thresholds=(0.125, 0.085), keypoint_correction=1.0)
+                        consistency_thresholds=(0.145, 0.142),
+                        consistency_disagreement=(1.23, 60.0), consistency_pose_score=(0.10, 1e-3),
+                        consistency_detector_score=(0.51, 0.1), keypoint_correction=1.0)
 
 
 def side_groups(indices: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -174,6 +179,25 @@ class KeypointStage:
                     world[i, j] = torch.from_numpy(np.asarray(seen.world, np.float64)[idx])
         return points, confidence, world
 
+    def consistency_scale(self, requests: Sequence[PreparedRequest], view_mask: torch.Tensor,
+                          disagreement_mm: torch.Tensor | None) -> torch.Tensor:
+        """(B, V) each view's factor on its consistency threshold from its evidence
+        (`model.refine.consistency.threshold_scale`): its single-view body's disagreement with
+        the fused one and the keypoint model's pose and person scores (NaN where unknown: a
+        given box has no person score)."""
+        from model.refine.consistency import threshold_scale
+
+        scores = torch.full((*view_mask.shape, 2), float("nan"), dtype=torch.float64)
+        for i, req in enumerate(requests):
+            for j, view in enumerate(req.views):
+                if view.keypoints is not None:
+                    found = view.keypoints.detector_score
+                    scores[i, j] = torch.tensor([view.keypoints.score,
+                                                 math.nan if found is None else found])
+        apart = (torch.full(view_mask.shape, float("nan"), dtype=torch.float64)
+                 if disagreement_mm is None else disagreement_mm.to(torch.float64))
+        return threshold_scale(apart, scores[..., 0], scores[..., 1], self.refiner.config)
+
     def unseen_legs_completed(self, body_pose: torch.Tensor, points: torch.Tensor,
                               confidence: torch.Tensor, image_size: torch.Tensor,
                               view_mask: torch.Tensor) -> torch.Tensor:
@@ -204,8 +228,10 @@ class KeypointStage:
     def refine(self, requests: Sequence[PreparedRequest], betas: torch.Tensor,
                body_pose: torch.Tensor, global_orient: torch.Tensor, full_t: torch.Tensor,
                focal: torch.Tensor, image_size: torch.Tensor, box_size: torch.Tensor,
-               view_mask: torch.Tensor) -> tuple[Refinement, list[RefinementReport]]:
-        """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`."""
+               view_mask: torch.Tensor, disagreement_mm: torch.Tensor | None = None
+               ) -> tuple[Refinement, list[RefinementReport]]:
+        """Refine these requests (all asked for it); shapes as `KeypointRefiner.refine`,
+        `disagreement_mm` (B, V) as `BatchEstimate`'s (None: unknown)."""
         points, confidence, world = self.targets(requests, int(view_mask.shape[1]))
         if self.complete_legs:  # judged on the points as BlazePose placed them
             body_pose = self.unseen_legs_completed(body_pose, points, confidence, image_size,
@@ -215,7 +241,8 @@ class KeypointStage:
                                              self.refiner.config.keypoint_correction)
         out = self.refiner.refine(
             betas, body_pose, global_orient, full_t, focal, image_size / 2.0, view_mask,
-            points.to(betas), confidence.to(betas), box_size, world.to(betas))
+            points.to(betas), confidence.to(betas), box_size, world.to(betas),
+            self.consistency_scale(requests, view_mask, disagreement_mm))
         reports = []
         for i, req in enumerate(requests):
             views = []
@@ -278,7 +305,8 @@ def refine(stage: KeypointStage | None, requests: Sequence[PreparedRequest],
     out, fitted = stage.refine(
         [requests[i] for i in wanted], network.betas[idx], network.body_pose[idx],
         network.global_orient[idx], fit_t[idx], frames.fit_focal[idx], frames.image_size[idx],
-        frames.size[idx], view_mask[idx])
+        frames.size[idx], view_mask[idx],
+        None if network.disagreement_mm is None else network.disagreement_mm[idx])
     for n, i in enumerate(wanted):
         reports[i] = fitted[n]
     applied = [(n, i) for n, i in enumerate(wanted) if fitted[n].applied]
@@ -296,4 +324,4 @@ def _with_rows(network: BatchEstimate, out: Refinement, rows: Sequence[tuple[int
         betas[i], body_pose[i], rot[i] = out.betas[n], out.body_pose[n], out.global_orient[n]
         view = frames.rows(torch.tensor([i]))
         cam[i] = view.to_crop(out.translation[n:n + 1], view.fit_focal)[0]
-    return BatchEstimate(betas, body_pose, rot, cam)
+    return BatchEstimate(betas, body_pose, rot, cam, network.disagreement_mm)

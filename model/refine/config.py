@@ -38,6 +38,13 @@ class RefineConfig:
     # last for any more); (): no view is judged
     consistency_thresholds: tuple[float, ...] = ()
     consistency_min_views: int = 3  # judged from this many fitted views in a request on
+    # each judged view's threshold scaled by its evidence (`model.refine.consistency.
+    # threshold_scale`), each (exponent, reference) and (0.0, 1.0) unused: x (d / ref) ** -e for
+    # the disagreement d (mm) of its single-view body with the fused one, x ((1 - s) / ref) ** e
+    # for the keypoint model's pose score s and for its person detector's score
+    consistency_disagreement: tuple[float, float] = (0.0, 1.0)
+    consistency_pose_score: tuple[float, float] = (0.0, 1.0)
+    consistency_detector_score: tuple[float, float] = (0.0, 1.0)
     consistency_body_iterations: int = 2  # steps of the body without the held-out view
     consistency_camera_iterations: int = 2  # steps of the held-out view's camera alone
     reject_iterations: int = 4  # steps of each of the two refits after a rejection

@@ -120,20 +120,39 @@ def held_out_spread(held: HeldOut, shape: tuple[int, int], quantile: float) -> t
     return spread
 
 
+def threshold_scale(disagreement_mm: torch.Tensor, pose_score: torch.Tensor,
+                    detector_score: torch.Tensor, cfg: RefineConfig) -> torch.Tensor:
+    """(B, V) the factor of each view's consistency threshold from its evidence, each
+    (B, V) (NaN: unknown, a factor of 1): the disagreement (mm) of its single-view body
+    with the fused one (`model.inference.disagreement`; the larger, the lower the
+    threshold), and the keypoint model's pose and person scores in [0, 1] (the less sure,
+    the higher), as ``RefineConfig.consistency_*`` weigh them. Clamped to [1/4, 4]."""
+    log = torch.zeros(disagreement_mm.shape, dtype=torch.float64)
+    for value, (exponent, ref), sign in (
+            (disagreement_mm, cfg.consistency_disagreement, -1.0),
+            (1.0 - pose_score, cfg.consistency_pose_score, 1.0),
+            (1.0 - detector_score, cfg.consistency_detector_score, 1.0)):
+        term = sign * exponent * (value.double().clamp_min(1e-4) / ref).log()
+        log = log + term.nan_to_num(0.0, 0.0, 0.0)
+    return log.exp().clamp(0.25, 4.0)
+
+
 def worst_over(spread: torch.Tensor, fit: torch.Tensor, threshold: torch.Tensor) -> torch.Tensor:
-    """(B, V) bool: the views of `spread` (B, V) above their request's `threshold` (B,), at
-    most the worst ``(n - 1) // 2`` of a request's n fitted views `fit` (the majority
-    defines the body)."""
+    """(B, V) bool: the views of `spread` (B, V) above their `threshold` (B, V), at most the
+    ``(n - 1) // 2`` furthest over it (by ratio) of a request's n fitted views `fit` (the
+    majority defines the body)."""
     n = fit.sum(dim=1)  # (B,)
-    over = fit & (spread.nan_to_num(-1.0) > threshold[:, None])
-    order = torch.where(over, spread, -1.0).argsort(dim=1, descending=True, stable=True)
+    ratio = spread.nan_to_num(-1.0) / threshold
+    over = fit & (ratio > 1.0)
+    order = torch.where(over, ratio, -1.0).argsort(dim=1, descending=True, stable=True)
     rank = order.argsort(dim=1, stable=True)
     return over & (rank < ((n - 1) // 2)[:, None])
 
 
 def leave_out_inconsistent(objective: Objective, steps: Steps, fit: torch.Tensor,
                            free: torch.Tensor, cfg: RefineConfig,
-                           sides: tuple[torch.Tensor, torch.Tensor] | None = None
+                           sides: tuple[torch.Tensor, torch.Tensor] | None = None,
+                           scale: torch.Tensor | None = None
                            ) -> tuple[torch.Tensor, Objective, Steps]:
     """The inconsistent views (B, V) of the shared fit that ended at `steps`, the objective of
     the consistent views, and where the fit ends.
@@ -147,7 +166,8 @@ def leave_out_inconsistent(objective: Objective, steps: Steps, fit: torch.Tensor
     body is refitted without them (their cameras held), then their cameras alone to it (the
     body held), ``cfg.reject_iterations`` steps each. A request with none keeps its shared
     fit, so none depends on its batch. `fit` (B, V) are the fitted views, `free` (B, P) the
-    parameters that may move, `sides` as `leave_one_out`'s.
+    parameters that may move, `sides` as `leave_one_out`'s, `scale` (B, V) each view's factor
+    on its threshold (`threshold_scale`; None: 1).
     """
     b, v = fit.shape
     n = fit.sum(dim=1)  # (B,)
@@ -156,6 +176,7 @@ def leave_out_inconsistent(objective: Objective, steps: Steps, fit: torch.Tensor
         return torch.zeros_like(fit), objective, steps
     table = torch.tensor(cfg.consistency_thresholds, dtype=torch.float64)
     threshold = table[(n - cfg.consistency_min_views).clamp(0, len(table) - 1)]  # (B,)
+    threshold = threshold[:, None] * (1.0 if scale is None else scale)  # (B, V)
     sigma = cfg.robust_scale
     held = leave_one_out(objective, steps.state, judged, free,
                          [sigma] * cfg.consistency_body_iterations,

@@ -136,13 +136,10 @@ class KeypointRefiner:
         def cpu(x: torch.Tensor) -> torch.Tensor:
             return x.detach().to("cpu", f64)
 
-        problem = Problem(
-            pose0=cpu(body_pose), rot0=cpu(global_orient),
-            t0=cpu(translation), focal=cpu(focal), center=cpu(principal_point),
-            size=torch.ones(b, v, dtype=f64), target=torch.zeros(b, v, self.num_points, 2,
-                                                                   dtype=f64),
-            fit=torch.ones(b, v, dtype=f64),
-        )  # fmt: skip
+        problem = Problem(pose0=cpu(body_pose), rot0=cpu(global_orient), t0=cpu(translation),
+                          focal=cpu(focal), center=cpu(principal_point),
+                          size=torch.ones(b, v, dtype=f64), fit=torch.ones(b, v, dtype=f64),
+                          target=torch.zeros(b, v, self.num_points, 2, dtype=f64))
         res = residuals(self.points, problem, self._zero_state(cpu(betas), b, v))
         return res.to(betas.device, betas.dtype)
 
@@ -164,6 +161,7 @@ class KeypointRefiner:
         confidence: torch.Tensor,
         box_size: torch.Tensor | None = None,
         world: torch.Tensor | None = None,
+        consistency_scale: torch.Tensor | None = None,
     ) -> Refinement:
         """Refine a batch of requests.
 
@@ -181,6 +179,8 @@ class KeypointRefiner:
                 normalises the residuals; None takes the extent of the confident keypoints.
             world: (B, V, K, 3) each view's 3D points in the target order, camera axes
                 (non-finite: none), for the weak 3D term; None: none.
+            consistency_scale: (B, V) each view's factor on its consistency threshold
+                (`model.refine.consistency.threshold_scale`); None: 1.
 
         Returns:
             `Refinement`, in the dtype and on the device of `betas` (the fit itself runs in
@@ -197,7 +197,8 @@ class KeypointRefiner:
                                cpu(translation), cpu(focal), cpu(principal_point),
                                view_mask.detach().to("cpu", torch.bool), cpu(keypoints_2d),
                                cpu(confidence), None if box_size is None else cpu(box_size),
-                               None if world is None else cpu(world))
+                               None if world is None else cpu(world),
+                               None if consistency_scale is None else cpu(consistency_scale))
         changes: dict[str, Any] = {"time_ms": 1000.0 * (time.perf_counter() - start)}
         for f in dataclasses.fields(out):
             value = getattr(out, f.name)
@@ -209,8 +210,8 @@ class KeypointRefiner:
                 global_orient: torch.Tensor, translation: torch.Tensor, focal: torch.Tensor,
                 principal_point: torch.Tensor, view_mask: torch.Tensor,
                 keypoints_2d: torch.Tensor, confidence: torch.Tensor,
-                box_size: torch.Tensor | None, world: torch.Tensor | None = None
-                ) -> Refinement:
+                box_size: torch.Tensor | None, world: torch.Tensor | None = None,
+                consistency_scale: torch.Tensor | None = None) -> Refinement:
         b, v = view_mask.shape
         k = self.num_points
         if keypoints_2d.shape != (b, v, k, 2) or confidence.shape != (b, v, k):
@@ -227,7 +228,7 @@ class KeypointRefiner:
                                 torch.full((b, v, k, 3), math.nan, dtype=torch.float64))
             setup = dataclasses.replace(setup, world=world, objective=setup.objective.with_world(
                 self._world(setup, setup.conf, world)))
-        solved = self._solve(setup)
+        solved = self._solve(setup, consistency_scale)
         return self._result(setup, solved, global_orient, translation)
 
     def _setup(self, betas: torch.Tensor, body_pose: torch.Tensor,
@@ -291,11 +292,11 @@ class KeypointRefiner:
         return world_targets(world, conf, confident, *self.world_pairs[:1], cfg.world_weight,
                              cfg.world_scale, self.world_pairs[1], cfg.upright_weight)
 
-    def _solve(self, setup: _Setup) -> _Solved:
+    def _solve(self, setup: _Setup, scale: torch.Tensor | None = None) -> _Solved:
         """Levenberg-Marquardt from the network's estimate (the zero state), IRLS at a robust
         scale falling geometrically over the fixed number of iterations (`model.refine.solver`),
         each view's sides chosen before the iterations of `RefineConfig.swap_at`; then the
-        inconsistent views left out of the shared body and their cameras fitted alone."""
+        inconsistent views left out (`scale` (B, V): the factors on their thresholds)."""
         cfg = self.config
         objective = setup.objective
         b, v = setup.mask.shape
@@ -317,7 +318,7 @@ class KeypointRefiner:
             state, damping = steps.state, steps.damping
         assert steps is not None
         bad, check, steps = leave_out_inconsistent(objective, steps, setup.fit, setup.free,
-                                                   cfg, self.sides)
+                                                   cfg, self.sides, scale)
         e2_before, prior_before = self._value(objective, zero)
         confident = (conf >= cfg.min_confidence) & setup.mask[..., None]
         swapped = (target != setup.problem.target).any(dim=-1).any(dim=-1) & setup.mask

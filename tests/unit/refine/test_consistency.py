@@ -6,7 +6,13 @@ import torch
 
 from model.body.smpl import SMPL
 from model.refine import KeypointRefiner, RefineConfig
-from model.refine.consistency import HeldOut, held_out_spread, leave_one_out, worst_over
+from model.refine.consistency import (
+    HeldOut,
+    held_out_spread,
+    leave_one_out,
+    threshold_scale,
+    worst_over,
+)
 from tests.support.refine import F64, Scene, h36m_sides, make_scene, other_person
 
 
@@ -69,9 +75,33 @@ def test_worst_over_leaves_a_majority() -> None:
     spread = torch.tensor([[0.01, 0.5, 0.4, 0.01], [0.01, 0.2, 0.01, 0.01],
                            [0.3, 0.3, float("nan"), 0.0]])
     fit = torch.tensor([[True] * 4, [True] * 4, [True, True, False, False]])
-    out = worst_over(spread, fit, torch.tensor([0.1, 0.1, 0.1]))
+    out = worst_over(spread, fit, torch.full((3, 4), 0.1))
     assert out.tolist() == [[False, True, False, False], [False, True, False, False],
                             [False] * 4]
+
+
+def test_worst_over_ranks_by_how_far_over_its_own_threshold() -> None:
+    # view 2 has the larger residual, but view 1 is further over its (lower) threshold
+    spread = torch.tensor([[0.01, 0.3, 0.4, 0.01]])
+    threshold = torch.tensor([[0.1, 0.1, 0.35, 0.1]])
+    out = worst_over(spread, torch.ones(1, 4, dtype=torch.bool), threshold)
+    assert out.tolist() == [[False, True, False, False]]
+
+
+def test_threshold_scale_follows_the_evidence() -> None:
+    cfg = RefineConfig(consistency_disagreement=(1.0, 60.0), consistency_pose_score=(0.5, 1e-2),
+                       consistency_detector_score=(1.0, 0.1))
+    nan = float("nan")
+    apart = torch.tensor([[60.0, 120.0, 30.0, nan, 60.0, 60.0, 1e6]], dtype=F64)
+    pose = torch.tensor([[0.99, 0.99, 0.99, nan, 0.96, 0.99, 0.99]], dtype=F64)
+    person = torch.tensor([[0.9, 0.9, 0.9, nan, 0.9, 0.8, 0.9]], dtype=F64)
+    scale = threshold_scale(apart, pose, person, cfg)
+    # at the references 1; twice the disagreement halves it; unknown evidence leaves it at 1;
+    # a less sure keypoint model raises it; clamped at 1/4
+    torch.testing.assert_close(scale, torch.tensor([[1.0, 0.5, 2.0, 1.0, 2.0, 2.0, 0.25]],
+                                                   dtype=F64))
+    unused = threshold_scale(apart, pose, person, RefineConfig())
+    torch.testing.assert_close(unused, torch.ones_like(unused))
 
 
 def test_held_out_spread_is_the_quantile_of_the_weighted_points() -> None:
