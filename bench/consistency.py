@@ -19,6 +19,8 @@ view the fit judged (fitted views of requests with at least 2 of them) these sig
   single-view estimates (``others``, the median): PA-MPJPE (mm) of the H36M-17 joints, and
   the betas' distance;
 - ``flag``: the Predictor's `consistent` as it stands;
+- ``kp_score`` / ``kp_detector_score``: BlazePose's pose and person scores of the view (the
+  check's evidence with ``sv_fused_pa``, `model.refine.consistency.threshold_scale`);
 - ``gt_other_pa``: PA-MPJPE (mm) of the true pose seen in the view against the request's
   first view's (0 for the same person); ``kp_error`` / ``kp_swapped``: BlazePose's points
   against the true joints (px at 256) and whether they swap sides (`DetectorKeypointRefiner`).
@@ -115,7 +117,7 @@ def capture(sides: Any) -> Any:
     original = consistency.leave_out_inconsistent
 
     def wrapped(objective: Any, steps: Any, fitted: torch.Tensor, free: torch.Tensor,
-                cfg: Any, sides: Any = None) -> Any:
+                cfg: Any, sides: Any = None, scale: Any = None) -> Any:
         b, v = fitted.shape
         judged = fitted & (fitted.sum(dim=1, keepdim=True) >= 2)
         got: dict[str, Any] = {"fit": fitted.clone(), "judged": judged,
@@ -135,7 +137,7 @@ def capture(sides: Any) -> Any:
             got[name] = {"request": held.request, "view": held.view, "e2": held.e2,
                          "weight": held.weight > 0, "ms": 1000 * (time.perf_counter() - start)}
         CAPTURED.append(got)
-        return original(objective, steps, fitted, free, cfg, sides)
+        return original(objective, steps, fitted, free, cfg, sides, scale)
 
     fit.leave_out_inconsistent = wrapped  # type: ignore[assignment]
 
@@ -176,10 +178,49 @@ def swapped_sample(dataset: Any, index: int, views: Sequence[int], other: tuple[
         f: torch.cat([getattr(sample, f)[:-1], getattr(theirs, f)]) for f in PER_VIEW})
 
 
+def true_keypoints(path: str, body: Any, noise_px: float, seed: int = 0) -> dict[Any, Any]:
+    """An oracle in place of BlazePose: every view's joint-map points projected from the
+    true mesh (`model.keypoints.joint_map`, full-image pixels), Gaussian noise of `noise_px`
+    at a 256 px crop, each point confident (presence 0 outside the image)."""
+    import numpy as np
+
+    from model.data.shards import ShardReader
+    from model.inference.outputs import ViewKeypoints
+    from model.keypoints.build_joint_map import project
+    from model.keypoints.joint_map import load_joint_map
+
+    jm = load_joint_map(num_vertices=int(body.num_vertices))
+    rows, points = jm.regressor.double().numpy(), list(jm.indices)
+    rng = np.random.default_rng(seed)
+    reader = ShardReader(path)
+    found: dict[Any, Any] = {}
+    for i in range(len(reader)):
+        a = reader.load(i, None).arrays
+        for v in range(a["cam_t"].shape[0]):
+            with torch.inference_mode():
+                mesh = body(torch.from_numpy(a["betas"])[None],
+                            torch.from_numpy(a["body_pose"])[None],
+                            torch.from_numpy(a["global_orient"][v])[None], None).vertices[0]
+            uv = project(a["k"][v].astype(np.float64),
+                         rows @ (mesh.double().numpy() + a["cam_t"][v].astype(np.float64)))
+            uv = uv + rng.normal(0.0, noise_px * float(a["crop_side"][v]) / 256, uv.shape)
+            w, h = (int(x) for x in a["image_size"][v])
+            xy, vis, inside = np.zeros((33, 2)), np.zeros(33), np.zeros(33)
+            xy[points], vis[points] = uv, 0.99
+            inside[points] = 0.99 * ((uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0)
+                                     & (uv[:, 1] < h))
+            found[(i, v)] = ViewKeypoints(points=xy, visibility=vis, presence=inside, score=1.0,
+                                          detector_score=None)
+    return found
+
+
 def run_set(name: str, path: str, views: Sequence[int], offset: int, cache: Path,
-            max_samples: int) -> list[dict[str, Any]]:
-    """Every request of the set, two per sample and view count; one row per judged view."""
+            max_samples: int, truth_px: float | None = None) -> list[dict[str, Any]]:
+    """Every request of the set, two per sample and view count; one row per judged view.
+    `truth_px`: the true keypoints with that noise instead of BlazePose's (`true_keypoints`;
+    the pitch correction, made for BlazePose's bias, off)."""
     from model.inference.detection import build_detectors
+    from model.inference.refinement import detector_refine_config
 
     model, _ = load_model(CHECKPOINT)
     model.eval()
@@ -188,8 +229,14 @@ def run_set(name: str, path: str, views: Sequence[int], offset: int, cache: Path
     images = open_dataset(path)
     _, detector = build_detectors("blazepose")
     assert detector is not None
-    refiner = DetectorKeypointRefiner(body, detector, dataset, images)
-    refiner.cache = pickle.loads(cache.read_bytes()) if cache.is_file() else {}
+    config = detector_refine_config()
+    if truth_px is not None:
+        config = dataclasses.replace(config, keypoint_correction=0.0)
+    refiner = DetectorKeypointRefiner(body, detector, dataset, images, config, network=model)
+    if truth_px is not None:
+        refiner.cache = true_keypoints(path, body, truth_px)
+    else:
+        refiner.cache = pickle.loads(cache.read_bytes()) if cache.is_file() else {}
     capture(refiner.stage.refiner.sides)
     counts = view_counts_of(dataset)[:max_samples or None]
     order = {p.index: list(p.views) for p in eval_plans(counts, max(views), 0)}
@@ -208,8 +255,9 @@ def run_set(name: str, path: str, views: Sequence[int], offset: int, cache: Path
                 rows += _chunk(name, n, kind, reqs[s:s + 16], model, body, dataset, refiner,
                                detect, single, counts)
             logger.info("%s %d views %s: %d rows", name, n, kind, len(rows))
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    cache.write_bytes(pickle.dumps(refiner.cache))
+    if truth_px is None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        cache.write_bytes(pickle.dumps(refiner.cache))
     return rows
 
 
@@ -228,6 +276,7 @@ def _chunk(name: str, n: int, kind: str, reqs: list[Any], model: Any, body: Any,
     with torch.no_grad():
         out = model(batch.images, batch.view_mask)
     refiner.detect = swapped
+    seen = [swapped(i, vs) for i, vs, _ in reqs]
     plans = [ViewPlan(index=i, views=tuple(vs)) for i, vs, _ in reqs]
     ref = refiner(plans, counts, batch, out)
     got = CAPTURED.pop()
@@ -270,6 +319,10 @@ def _chunk(name: str, n: int, kind: str, reqs: list[Any], model: Any, body: Any,
             row["sv_loo_betas"] = float((betas_j - got["loo44"]["betas"][r].float()).norm())
             row["sv_others_betas"] = float(torch.stack(
                 [(betas_j - o[0]).norm() for o in others]).median())
+            kp = seen[b][j]  # BlazePose's scores, the check's evidence beside sv_fused_pa
+            row["kp_score"] = math.nan if kp is None else float(kp.score)
+            row["kp_detector_score"] = (math.nan if kp is None or kp.detector_score is None
+                                        else float(kp.detector_score))
             row["gt_other_pa"] = float(pa_mm(batch.gt_joints3d[b, j][None],
                                              batch.gt_joints3d[b, 0][None])[0])
             for key, field in (("kp_error", "keypoint_error_px"), ("kp_swapped",
@@ -287,17 +340,30 @@ def _points(e2: torch.Tensor, weighted: torch.Tensor) -> list[float | None]:
 
 def time_single_views(path: str, requests: int, views: int) -> dict[str, float]:
     """Median ms of the network on `requests` requests of `views` views, one at a time: the
-    whole forward, its head alone (the backbone's features given), and the head on each view
-    alone (the single-view estimates, batched as `views` requests of one view)."""
+    whole forward, its head alone (the backbone's features given), the head on each view
+    alone (the single-view estimates, batched as `views` requests of one view), and, side by
+    side on each request, the plain forward against the Predictor's forward with each view's
+    disagreement (`model.inference.disagreement`: the single-view heads, the bodies' joints
+    and their Procrustes)."""
     import statistics
+
+    from model.inference.disagreement import forward_with_disagreement
 
     model, _ = load_model(CHECKPOINT)
     model.eval()
+    body = build_body("")
     dataset = open_dataset(path, model.config.image_size)
-    times: dict[str, list[float]] = {"forward_ms": [], "head_ms": [], "single_heads_ms": []}
+    times: dict[str, list[float]] = {"forward_ms": [], "head_ms": [], "single_heads_ms": [],
+                                     "plain_forward_ms": [], "with_disagreement_ms": []}
     with torch.no_grad():
         for i in range(requests):
             batch = collate_multiview([load_views(dataset, i, list(range(views)))])
+            start = time.perf_counter()
+            model(batch.images, batch.view_mask)
+            times["plain_forward_ms"].append(1000 * (time.perf_counter() - start))
+            start = time.perf_counter()
+            forward_with_disagreement(model, batch.images, batch.view_mask, body)
+            times["with_disagreement_ms"].append(1000 * (time.perf_counter() - start))
             start = time.perf_counter()
             feats = model.features(batch.images, batch.view_mask)
             model.decode(feats, batch.view_mask)
@@ -319,6 +385,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--offset", type=int, default=7, help="the other person: sample i + P")
     parser.add_argument("--cache", type=Path, default=ROOT / "data" / "keypoint_cache")
     parser.add_argument("--max-samples", type=int, default=0)
+    parser.add_argument("--true-keypoints", type=float, default=None, metavar="PX",
+                        help="an oracle: the true keypoints with Gaussian noise of PX at a 256 "
+                             "px crop instead of BlazePose's")
     parser.add_argument("--timing", type=int, default=0, metavar="N",
                         help="only time the network's forward and single-view heads on N "
                              "requests of --timing-views views of the first --data")
@@ -339,7 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for spec in args.data:
         name, _, path = spec.partition("=")
         rows += run_set(name, path, args.views, args.offset, args.cache / f"{name}.pkl",
-                        args.max_samples)
+                        args.max_samples, args.true_keypoints)
     meta = {"cpu": cpu_name(), "torch": torch.__version__, "argv": list(argv or sys.argv[1:])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}) + "\n")

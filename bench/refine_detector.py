@@ -148,7 +148,7 @@ def time_levers(path: str, levers: dict[str, dict[str, Any]], cache: Path, reque
     out = {}
     for lever, overrides in levers.items():
         refiner = Timed(body, detector, dataset, open_dataset(path),
-                        from_dict(RefineConfig, overrides))
+                        from_dict(RefineConfig, overrides), network=model)
         refiner.cache, refiner.times = store, []
         evaluate_views(model, body, dataset, [views], config, progress=False, refiner=refiner)
         t = sorted(refiner.times)
@@ -176,7 +176,8 @@ def run_set(name: str, path: str, views: Sequence[int], levers: dict[str, dict[s
     rows: dict[str, Any] = {}
     for lever, overrides in levers.items():
         cls = OtherPerson if other_person is not None else DetectorKeypointRefiner
-        refiner = cls(body, detector, dataset, images, from_dict(RefineConfig, overrides))
+        refiner = cls(body, detector, dataset, images, from_dict(RefineConfig, overrides),
+                      network=model)
         if other_person is not None:
             refiner.offset = other_person  # type: ignore[attr-defined]
             refiner.residuals = []  # type: ignore[attr-defined]
