@@ -46,7 +46,8 @@ def forward_with_disagreement(network: torch.nn.Module, images: torch.Tensor,
     # every real view's own body and its request's fused body, posed in one pass of the joints
     betas = torch.cat([single.betas, fused.betas]).float()  # (N + B, 10)
     pose = torch.cat([single.body_pose, fused.body_pose]).float()  # (N + B, 23, 3, 3)
-    joints = smpl.joints(betas, pose, eye.expand(betas.shape[0], 3, 3)).h36m_joints.double()
+    with torch.autocast(images.device.type, enabled=False):  # the bodies in float32 always
+        joints = smpl.joints(betas, pose, eye.expand(betas.shape[0], 3, 3)).h36m_joints.double()
     n = real[0].shape[0]
     own, together = joints[:n], joints[n:][real[0]]  # (N, 17, 3) each
     aligned = procrustes_align(own, together)
