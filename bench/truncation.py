@@ -133,6 +133,36 @@ def run_set(predictor: Predictor, path: str, views: list[int], seed: int,
     return results
 
 
+def root_error_deg(saved: dict[str, np.ndarray], estimate: str) -> torch.Tensor:
+    """(N, 3) the estimate's root orientation error per view instance, degrees: the
+    axis-angle of R_est R_gt^T in the camera's axes (x right: pitch, y down: yaw, z forwards:
+    roll)."""
+    from model.geometry.rotation import matrix_to_axis_angle
+
+    est = axis_angle_to_matrix(torch.as_tensor(saved[f"{estimate}_orient_aa"],
+                                               dtype=torch.float64))
+    gt = torch.as_tensor(saved["gt_global_orient"], dtype=torch.float64)
+    return torch.rad2deg(matrix_to_axis_angle(est @ gt.transpose(-1, -2)))
+
+
+def root_rows(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
+              views: list[int]) -> list[str]:
+    """The root orientation's error by set, view count and estimate."""
+    lines = ["", "Root orientation error per view instance (degrees; R_est R_gt^T as axis-angle "
+             "in the camera's axes: x pitch, y yaw, z roll):", "",
+             "| views | set | estimate | angle, median | pitch: mean (signed) / median abs "
+             "| yaw: median abs | roll: median abs |", "|---:|---|---|---:|---:|---:|---:|"]
+    for n in views:
+        for name, res in (("whole", whole[n]), ("cut", cut[n])):
+            for e in ESTIMATES:
+                d = root_error_deg(res["saved"], e)
+                lines.append(
+                    f"| {n} | {name} | {e} | {float(d.norm(dim=-1).median()):.1f} | "
+                    f"{float(d[:, 0].mean()):+.1f} / {float(d[:, 0].abs().median()):.1f} | "
+                    f"{float(d[:, 1].abs().median()):.1f} | {float(d[:, 2].abs().median()):.1f} |")
+    return lines
+
+
 def mpjpe(err: torch.Tensor, weight: torch.Tensor | None = None) -> float:
     w = torch.ones_like(err) if weight is None else weight.double()
     return float((err * w).sum() / w.sum())
@@ -155,7 +185,8 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
         f"{'' if args.fill is None else f' --fill {args.fill}'}"
         f"{'' if args.max_samples is None else f' --max-samples {args.max_samples}'}"
         f"{'' if args.checkpoint is None else f' --checkpoint {args.checkpoint}'}"
-        f"{' --no-complete-legs' if args.no_complete_legs else ''} "
+        f"{' --no-complete-legs' if args.no_complete_legs else ''}"
+        f"{'' if args.refine_config is None else f' --refine-config {args.refine_config!r}'} "
         f"--out {args.out}`",
         "",
         f"{network} through the service's default path on the full images (BlazePose, no "
@@ -181,6 +212,7 @@ def report(cut: dict[int, dict[str, Any]], whole: dict[int, dict[str, Any]],
                     f"{100 * float(vis.mean()):.0f}% | {ratio:.2f} | {parts} | "
                     f"{100 * float(rel.median()):.1f}% / {within:.0f}% | "
                     f"{100 * float(truth.median()):.1f}% |")
+    lines += root_rows(cut, whole, args.views)
     lines += ["", "`truncated` flag (per view instance, 1 view; cut = a joint outside the image):",
               "", "| set | views cut | flagged where cut | flagged where not cut |",
               "|---|---:|---:|---:|"]
@@ -248,6 +280,9 @@ def main() -> None:
     parser.add_argument("--no-complete-legs", action="store_true",
                         help="start the fit from the network's legs where no keypoint sees them "
                              "(before the prior's mean legs)")
+    parser.add_argument("--refine-config", default=None, metavar="JSON",
+                        help="overrides of the Predictor's fit settings (`RefineConfig` fields "
+                             "over `detector_refine_config`), e.g. '{\"world_weight\": 0.01}'")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--save", type=Path, default=None,
@@ -256,6 +291,15 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     levers(args.crop, args.fill)
+    if args.refine_config is not None:  # the Predictor reads its fit's settings from here
+        import json
+
+        import model.inference.refinement as refinement
+
+        shipped = refinement.detector_refine_config
+        overrides = {k: tuple(v) if isinstance(v, list) else v
+                     for k, v in json.loads(args.refine_config).items()}
+        refinement.detector_refine_config = lambda: dataclasses.replace(shipped(), **overrides)
     args.load = os.getloadavg()
     started = time.perf_counter()
     predictor = Predictor.from_spec(ModelSpec(checkpoint=args.checkpoint, detector="blazepose"))
