@@ -362,11 +362,12 @@ class Predictor:
         return unpack(requests, refined, posed, batch.frames, self._faces)
 
     def judges_views(self, requests: Sequence[PreparedRequest]) -> bool:
-        """Whether some request's refinement may judge its views' consistency (it then
-        needs each view's single-view body, `model.inference.disagreement`)."""
-        least = self.refiner.refiner.config.consistency_min_views if self.refiner else 0
-        return self.refiner is not None and any(
-            r.refine and r.num_views >= least for r in requests)
+        """Whether some request's refinement may judge its views' consistency with each
+        view's single-view body as evidence (`model.inference.disagreement`)."""
+        cfg = self.refiner.refiner.config if self.refiner is not None else None
+        return (cfg is not None and bool(cfg.consistency_thresholds)
+                and cfg.consistency_disagreement[0] != 0.0
+                and any(r.refine and r.num_views >= cfg.consistency_min_views for r in requests))
 
     def forward(self, batch: PackedBatch, disagreement: bool = False) -> BatchEstimate:
         """The network on a packed batch, on the device in the Predictor's precision; its

@@ -2,6 +2,8 @@
 for a request of one view, NaN at padded views, a request's values its own whatever its batch,
 and computed by the Predictor only where a refinement may judge its views."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -66,3 +68,13 @@ def test_only_a_refinement_that_may_judge_its_views_asks_for_it(predictor: Predi
     assert not predictor.judges_views([request(2, True), request(4, False)])
     plain = predictor.forward(pack([request(3, False)], predictor.input_size))
     assert plain.disagreement_mm is None
+    fit = predictor.refiner.refiner if predictor.refiner else None
+    assert fit is not None
+    shipped = fit.config
+    try:  # settings that do not weigh the disagreement do not pay for it
+        fit.config = dataclasses.replace(shipped, consistency_disagreement=(0.0, 1.0))
+        assert not predictor.judges_views([request(3, True)])
+        fit.config = dataclasses.replace(shipped, consistency_thresholds=())
+        assert not predictor.judges_views([request(3, True)])
+    finally:
+        fit.config = shipped
