@@ -33,12 +33,16 @@ def forward_with_disagreement(network: torch.nn.Module, images: torch.Tensor,
 
     Returns:
         The output of ``network(images, view_mask)`` and (B, V) float64 the PA-MPJPE (mm,
-        CPU) of each view's single-view body against the fused one; NaN at padded views.
+        CPU) of each view's single-view body against the fused one; NaN at padded views, and
+        everywhere for a head built for one view count (ablations (a), (b)), which cannot
+        read a view alone.
     """
     net, smpl = cast("UHMR", network), cast("SMPL", body)
     features = net.features(images, view_mask)  # (B, V, C, h, w)
     fused = net.decode(features, view_mask)
     b, v = view_mask.shape
+    if net.config.num_views != 0:  # a fixed view count: no single-view reading
+        return fused, torch.full((b, v), float("nan"), dtype=torch.float64)
     real = view_mask.nonzero(as_tuple=True)  # (N,), (N,)
     ones = torch.ones(real[0].shape[0], 1, dtype=torch.bool, device=view_mask.device)
     single = net.decode(features[real][:, None], ones)  # N requests of one view

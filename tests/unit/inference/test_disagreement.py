@@ -78,3 +78,16 @@ def test_only_a_refinement_that_may_judge_its_views_asks_for_it(predictor: Predi
         assert not predictor.judges_views([request(3, True)])
     finally:
         fit.config = shipped
+
+
+@torch.inference_mode()
+def test_a_head_built_for_one_view_count_gives_no_reading(predictor: Predictor) -> None:
+    from model.networks.uhmr import UHMR
+    from tests.support.networks import IMAGE_SIZE, tiny_config
+
+    network = UHMR(tiny_config(head="concat_mlp", num_views=3)).eval()
+    images = torch.zeros(2, 3, 3, IMAGE_SIZE, IMAGE_SIZE)
+    mask = torch.ones(2, 3, dtype=torch.bool)
+    out, apart = forward_with_disagreement(network, images, mask, predictor.body)
+    assert bool(apart.isnan().all()) and apart.shape == (2, 3)
+    torch.testing.assert_close(out.betas, network(images, mask).betas)
