@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 
-from service.admission import DEADLINE_MARGIN_S
+from service.admission import DEADLINE_MARGIN_S, HEADROOM
 from service.app import create_app
 from tests.support.images import person_image
 from tests.support.service import live_server, metric, running_apps, tiny_settings, upload_files
@@ -293,13 +293,16 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
         codes = [r.status_code for r in asyncio.run(fire())]
         admitted = [i for i, c in enumerate(codes) if c != 429]
         first = next(i for i, c in enumerate(codes) if c == 429)  # the admitted first comers
-        # what the forecast can admit: the deadline's share of the one thread at the cost
+        # what the forecast can admit: the deadline's share of the one thread at the cost, less
+        # the last one's own chain (`Forecast.until`: the work ahead and its own, then its own)
         per_request = views * learned * calibration
+        forecast = int(HEADROOM * timeout / per_request) - 1
         assert set(codes) <= {200, 429, 504}, codes
         # the client shares this process's GIL with the server, which the calibration and the
         # headroom cover but for the last admitted request at most; more 504s: it erred
         assert codes.count(504) <= 1 and codes[:first].count(504) == codes.count(504), codes
-        assert first >= 0.5 * timeout / per_request, (codes, per_request)
+        # one fewer: the deadline runs from each arrival, and the door's clock from its own read
+        assert first >= forecast - 1 >= 1, (codes, per_request, forecast)
         # in arrival order: the first comers, and at most a few later ones that fit in room
         # the forecast found once the early requests were planned
         assert len(admitted) - first <= 2, codes
