@@ -109,9 +109,11 @@ class ViewRefinementPublic(BaseModel):
     consistent: bool = Field(
         True, description="false when the body fitted to the request's other views cannot "
                           "explain this view's keypoints (another person, or keypoints far "
-                          "off): the view was left out of the shared fit and its camera "
-                          "fitted alone to the body; judged in requests of 3 or more fitted "
-                          "views, true otherwise; a weak signal (docs/service.md)")
+                          "off), weighed by how far the network's reading of this view alone "
+                          "is from the shared body and how sure the keypoint model is: the "
+                          "view was left out of the shared fit and its camera fitted alone to "
+                          "the body; judged in requests of 3 or more fitted views, true "
+                          "otherwise; a partial signal (docs/service.md)")
 
 
 class RefinementPublic(BaseModel):
