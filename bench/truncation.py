@@ -295,11 +295,12 @@ def main() -> None:
         import json
 
         import model.inference.refinement as refinement
+        from model.config import from_dict
+        from model.refine import RefineConfig
 
-        shipped = refinement.detector_refine_config
-        overrides = {k: tuple(v) if isinstance(v, list) else v
-                     for k, v in json.loads(args.refine_config).items()}
-        refinement.detector_refine_config = lambda: dataclasses.replace(shipped(), **overrides)
+        chosen = from_dict(RefineConfig, {**dataclasses.asdict(refinement.detector_refine_config()),
+                                          **json.loads(args.refine_config)})
+        refinement.detector_refine_config = lambda: chosen
     args.load = os.getloadavg()
     started = time.perf_counter()
     predictor = Predictor.from_spec(ModelSpec(checkpoint=args.checkpoint, detector="blazepose"))
