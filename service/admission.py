@@ -153,9 +153,9 @@ class Admission:
         self.costs.observe(stage, cpu_s, units, wall_s)
         self._show_costs()
 
-    def seed_calibration(self, ratio: float) -> None:
-        """The warm-up's wall seconds per ideal second (`Forecast.seed_calibration`)."""
-        self.forecast.seed_calibration(ratio)
+    def seed_calibration(self, runs: list[tuple[float, float]]) -> None:
+        """The warm-up's loaded runs, (ideal, wall) seconds (`Calibration.seed`)."""
+        self.forecast.calibration.seed(runs)
         self._show_costs()
 
     def done(self, ticket: Ticket, stage: CostStage, cpu_s: float, units: int,
@@ -169,22 +169,24 @@ class Admission:
         if ticket.left is not None:
             ticket.left.pop(stage, None)
             if not ticket.left:  # its last stage: the forecast's calibration learns
-                self.forecast.calibrate(time.monotonic() - ticket.planned_at, ticket.ideal_s)
+                self.forecast.calibration.observe(ticket.ideal_s,
+                                                  time.monotonic() - ticket.planned_at)
         self.costs.observe(stage, cpu_s, units, wall_s)
         self._backlog()
         self._show_costs()
 
     def _backlog(self) -> None:
         """Show the forecast seconds of the planned work admitted and not yet done."""
-        self.metrics.backlog.set(self.forecast.seconds(total(t.left for t in self._tickets
-                                                             if t.left is not None), {}))
+        backlog = self.forecast.ideal(total(t.left for t in self._tickets if t.left is not None))
+        self.metrics.backlog.set(self.forecast.calibration.slope * backlog)
 
     def _show_costs(self) -> None:
         for stage, value in self.costs.per_unit.items():
             self.metrics.stage_cost.labels(stage=stage).set(value)
         for stage, value in self.costs.wall_per_cpu.items():
             self.metrics.stage_wall.labels(stage=stage).set(value)
-        self.metrics.calibration.set(self.forecast.calibration)
+        self.metrics.calibration.set(self.forecast.calibration.slope)
+        self.metrics.delay.set(self.forecast.calibration.delay_s)
 
     def _ahead(self, before: float) -> tuple[Work, bool]:
         """The work not yet done of the admitted requests with deadlines before `before`, and
@@ -374,7 +376,7 @@ class Admission:
             ahead, any_ahead = self._ahead(ticket.deadline)
             remaining = ticket.remaining()
             ideal = self.forecast.until(ahead, own)
-            forecast = self.forecast.calibration * ideal
+            forecast = self.forecast.calibration.wall(ideal)
             if any_ahead and forecast > HEADROOM * remaining:
                 raise self._refusal(forecast, remaining, path.label)
             if self.views == 0 or self.views + views <= self.max_views:

@@ -26,18 +26,23 @@ the largest of the four (`Forecast.ideal`). A request behind a queue is done onc
 ahead and its own are (that bound), and its own stages have then still run one after another:
 a pipeline drains a queue at its throughput and adds one request's latency (`Forecast.until`:
 the bound plus the request's own chain, `Forecast.serial`; a request with nothing ahead, its
-chain alone). That ideal time, times the forecast's calibration (`Forecast.calibration`), is
-the forecast: the wall seconds the planned requests took from their plan to their last stage
-over the ideal seconds forecast for them then (`service.admission`), a ratio of sums that
-forgets over `MEMORY_S` ideal seconds (a request behind a longer queue weighs more; one
-forecast under `MIN_IDEAL_S`, whose wall is mostly fixed delays, is not counted), seeded by
-the warm-up's loaded run. It holds what the ideal times leave out, whatever its cause: the
-event loop receiving and parsing bodies, the batcher's wait, the GIL, a client or another
-process on the same cores. On the default path (bench/results/overload.md) requests behind a
-closed loop's queue took 1.08-1.16 wall seconds per such ideal second, those behind a burst's
-1.09-1.15 and those with nothing ahead 1.04-1.28; with the bound alone (the chain left out)
-the first two took 1.46-1.49 and 1.19-1.24, so a closed loop's calibration made a burst's
-forecast 20% too long.
+chain alone). That ideal time through the forecast's calibration (`Calibration`) is the
+forecast: a line, ``slope x ideal + delay``, fitted by least squares to the (ideal seconds
+forecast, wall seconds taken) of the planned requests, from their plan to their last stage
+(`service.admission`), forgetting over `MEMORY_REQUESTS` requests, its slope drawn towards 1
+(`SLOPE_PRIOR_S2`: a closed loop's requests, all behind about the same queue, do not tell a
+slope), seeded by the warm-up's loaded runs: their points, and their ratio as the slope's
+prior, which gives way to 1 over the first `MEMORY_REQUESTS` requests (a fresh server's
+first burst is forecast as the warm-up ran; on this machine a burst's stages then took
+1.2-2x the CPU the warm-up measured, and a prior of 1 let 5-11 of a 200-burst miss). The
+line holds what the ideal times leave out, whatever its cause: the event loop receiving and
+parsing bodies, the batcher's wait, the GIL, a client or another process on the same cores;
+its delay is what every request pays
+whatever is ahead of it. Logged on the default path (AMD EPYC, bench/results/overload.md), the
+requests of a closed loop (0.6-0.9 ideal s) and of two 200-bursts (0.2-3.4 ideal s) took
+about 0.92-0.95 s per ideal second plus 0.26-0.36 s, a line through both; a ratio, the
+calibration before, learnt 1.3-1.4 from the closed loop, and so forecast the burst's last
+admitted requests 30-40% too long.
 Admission compares the forecast with the request's remaining time (`service.admission`).
 """
 
@@ -55,10 +60,10 @@ PER_REQUEST: frozenset[CostStage] = frozenset({"mesh", "respond"})  # cost per r
 PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh", "respond"})
 LOOP_STAGES: frozenset[CostStage] = frozenset({"receiving"})  # on the event loop
 SMOOTHING = 0.2  # weight of a new measurement in a moving average
-MAX_CALIBRATION = 8.0  # the calibration stays within [1/8, 8]
-MEMORY_S = 10.0  # the calibration forgets over this many ideal seconds of planned requests
-MIN_IDEAL_S = 0.1  # a request forecast shorter does not calibrate (its fixed delays dominate)
-PRIOR_S = 2.0  # the weight, in ideal seconds, of the calibration's start (1, or the seed)
+MEMORY_REQUESTS = 50.0  # the calibration forgets over this many planned requests
+SLOPE_PRIOR_S2 = 1.0  # the weight (ideal seconds squared) of the calibration's slope prior, 1
+MAX_SLOPE = 8.0  # the slope stays within [1/8, 8]
+MAX_DELAY_S = 10.0  # and the fixed delay within [0, 10] s
 
 Work = dict[CostStage, float]  # CPU seconds by stage
 Spent = dict[CostStage, tuple[float, float]]  # measured (CPU seconds, wall seconds) by stage
@@ -135,13 +140,7 @@ class Forecast:
     prepare_threads: int
     forward_cores: int = 1
     costs: Costs = field(default_factory=Costs)
-    _wall_s: float = PRIOR_S  # the calibration's sums of wall and ideal seconds, forgetting
-    _ideal_s: float = PRIOR_S
-
-    @property
-    def calibration(self) -> float:
-        """Wall seconds per ideal second, as measured (see the module doc)."""
-        return min(MAX_CALIBRATION, max(1.0 / MAX_CALIBRATION, self._wall_s / self._ideal_s))
+    calibration: "Calibration" = field(default_factory=lambda: Calibration())
 
     def _wall(self, stage: CostStage, cpu_s: float) -> float:
         """A stage's CPU seconds as its thread's wall seconds with its cores to itself."""
@@ -173,20 +172,62 @@ class Forecast:
 
     def seconds(self, ahead: Mapping[CostStage, float], own: Mapping[CostStage, float]
                 ) -> float:
-        """`until`, on this machine: times the calibration."""
-        return self.calibration * self.until(ahead, own)
+        """`until`, on this machine: through the calibration."""
+        return self.calibration.wall(self.until(ahead, own))
 
-    def calibrate(self, wall_s: float, ideal_s: float) -> None:
-        """A request forecast at `ideal_s` ideal seconds took `wall_s`: the calibration
-        learns it, in proportion to `ideal_s` (from `MIN_IDEAL_S` on)."""
-        if ideal_s >= MIN_IDEAL_S:
-            keep = math.exp(-ideal_s / MEMORY_S)
-            self._wall_s = keep * self._wall_s + wall_s
-            self._ideal_s = keep * self._ideal_s + ideal_s
 
-    def seed_calibration(self, ratio: float) -> None:
-        """Start the calibration at `ratio` (the warm-up's), at the prior's weight."""
-        self._wall_s, self._ideal_s = ratio * PRIOR_S, PRIOR_S
+@dataclass
+class Calibration:
+    """Wall seconds as a line in ideal seconds, ``slope x ideal + delay``, fitted by least
+    squares to the planned requests' (ideal, wall) pairs, forgetting over `MEMORY_REQUESTS`,
+    the slope drawn at the weight `SLOPE_PRIOR_S2` towards the warm-up's ratio, which gives way
+    to 1 as requests come (see the module doc)."""
+
+    seed_ratio: float = 1.0  # the warm-up's wall over ideal seconds
+    seen: int = 0  # requests observed since the seed
+    _n: float = 0.0  # the forgetting sums of weights, x, y, x^2 and xy
+    _x: float = 0.0
+    _y: float = 0.0
+    _xx: float = 0.0
+    _xy: float = 0.0
+
+    def seed(self, runs: list[tuple[float, float]]) -> None:
+        """The warm-up's loaded runs, (ideal, wall) seconds: points, and the slope's prior."""
+        for ideal_s, wall_s in runs:
+            self.observe(ideal_s, wall_s)
+        if runs:
+            self.seed_ratio = sum(w / i for i, w in runs if i > 0) / len(runs)
+        self.seen = 0
+
+    def observe(self, ideal_s: float, wall_s: float) -> None:
+        """A request forecast at `ideal_s` ideal seconds took `wall_s`."""
+        keep = math.exp(-1.0 / MEMORY_REQUESTS)
+        self.seen += 1
+        self._n = keep * self._n + 1.0
+        self._x = keep * self._x + ideal_s
+        self._y = keep * self._y + wall_s
+        self._xx = keep * self._xx + ideal_s * ideal_s
+        self._xy = keep * self._xy + ideal_s * wall_s
+
+    @property
+    def slope(self) -> float:
+        """Wall seconds per ideal second of work (the prior before any request)."""
+        prior = 1.0 + (self.seed_ratio - 1.0) * math.exp(-self.seen / MEMORY_REQUESTS)
+        sxx = max(0.0, self._xx - self._x * self._x / self._n) if self._n > 0 else 0.0
+        sxy = self._xy - self._x * self._y / self._n if self._n > 0 else 0.0
+        fitted = (sxy + SLOPE_PRIOR_S2 * prior) / (sxx + SLOPE_PRIOR_S2)  # centred sums
+        return min(MAX_SLOPE, max(1.0 / MAX_SLOPE, fitted))
+
+    @property
+    def delay_s(self) -> float:
+        """The wall seconds a request takes beyond its slope x ideal seconds (0 before any)."""
+        if self._n <= 0:
+            return 0.0
+        delay = (self._y - self.slope * self._x) / self._n
+        return min(MAX_DELAY_S, max(0.0, delay))
+
+    def wall(self, ideal_s: float) -> float:
+        return self.slope * ideal_s + self.delay_s
 
 
 @dataclass

@@ -85,9 +85,11 @@ class Metrics:
                                          "first byte to its refusal (429, 504) sent at the "
                                          "door, its body unread", buckets=_LATENCY_BUCKETS,
                                          registry=r)
-        self.calibration = Gauge("uhmr_forecast_calibration", "the wall seconds the service "
-                                 "took per second of the forecast's ideal bounds while busy",
-                                 registry=r)
+        self.calibration = Gauge("uhmr_forecast_calibration", "the calibration's slope: the "
+                                 "wall seconds a planned request took per ideal second of its "
+                                 "forecast, fitted as a line", registry=r)
+        self.delay = Gauge("uhmr_forecast_delay_seconds", "the calibration's fixed delay: the "
+                           "wall seconds a planned request took beyond its slope", registry=r)
         self.backlog = Gauge("uhmr_forecast_backlog_seconds", "the forecast seconds of the "
                              "planned work admitted and not yet done", registry=r)
         self.admissions = Counter("uhmr_admissions", "requests admitted or refused by the "

@@ -274,8 +274,8 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
                            timeout=30)
             assert r.status_code == 200, r.text
         learned = state.admission.costs.per_unit["detection"]
-        # the wall seconds a request took per ideal second, served one at a time: on a shared
-        # machine its thread gets less than a core, which the forecast has learned
+        # the wall seconds a request took per ideal second (and its fixed delay), served one at
+        # a time: on a shared machine its thread gets less than a core, which it has learned
         calibration = state.admission.forecast.calibration
         assert learned > 0.8 * burn_s
         decoded_before = counts["decoded"]
@@ -295,8 +295,8 @@ def test_a_burst_gets_what_the_forecast_admits_served_in_order_and_the_rest_refu
         first = next(i for i, c in enumerate(codes) if c == 429)  # the admitted first comers
         # what the forecast can admit: the deadline's share of the one thread at the cost, less
         # the last one's own chain (`Forecast.until`: the work ahead and its own, then its own)
-        per_request = views * learned * calibration
-        forecast = int(HEADROOM * timeout / per_request) - 1
+        per_request = views * learned * calibration.slope
+        forecast = int((HEADROOM * timeout - calibration.delay_s) / per_request) - 1
         assert set(codes) <= {200, 429, 504}, codes
         # the client shares this process's GIL with the server, which the calibration and the
         # headroom cover but for the last admitted request at most; more 504s: it erred

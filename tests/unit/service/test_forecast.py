@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from service.forecast import MAX_CALIBRATION, Costs, Forecast, Path, StageClock
+from service.forecast import MAX_SLOPE, Calibration, Costs, Forecast, Path, StageClock
 
 
 def test_a_path_runs_the_stages_its_options_ask_for() -> None:
@@ -30,16 +30,30 @@ def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations()
     f = Forecast(cores=2, prepare_threads=1)
     f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # its thread waited for a core
     assert f.seconds({"detection": 1.0}, {}) == pytest.approx(1.0)  # one thread, one core
-    f.seed_calibration(3.0)  # what was forecast at 1 s took 3 s
-    assert f.seconds({"detection": 1.0}, {}) == pytest.approx(3.0)
-    f.calibrate(0.5, 0.01)  # forecast short, its wall mostly fixed delays: not counted
-    assert f.calibration == pytest.approx(3.0)
-    for _ in range(20):  # requests behind queues, at 1.5 s a second: it learns them
-        f.calibrate(3.0, 2.0)
-    assert f.calibration == pytest.approx(1.5, rel=0.05)
-    f.calibrate(1e6, 1.0)  # bounded
-    assert f.calibration == MAX_CALIBRATION
+    for ideal in (0.5, 1.0, 2.0, 3.0):  # each took 1.5 s a second and 0.3 s more
+        f.calibration.observe(ideal, 1.5 * ideal + 0.3)
+    assert f.seconds({"detection": 1.0}, {}) == pytest.approx(1.8, rel=0.1)
     assert f.serial({"detection": 1.0}) == pytest.approx(1.0)  # the ideal, uncalibrated
+
+
+def test_the_calibration_is_a_line_through_what_requests_took() -> None:
+    c = Calibration()
+    assert (c.slope, c.delay_s, c.wall(2.0)) == (1.0, 0.0, 2.0)  # nothing learned: the ideal
+    c.observe(0.6, 0.9)  # one request: the slope's prior, the rest a delay
+    assert c.slope == pytest.approx(1.0) and c.delay_s == pytest.approx(0.3)
+    for _ in range(10):  # a burst's requests, behind queues from 0.2 to 3.4 ideal s
+        for ideal in (0.2, 1.0, 1.8, 2.6, 3.4):
+            c.observe(ideal, 0.9 * ideal + 0.3)
+    # what the old ratio of sums would say at 3.4 s: 1.09 x; the line: 0.9 x + 0.3
+    assert c.slope == pytest.approx(0.9, abs=0.03) and c.delay_s == pytest.approx(0.3, abs=0.05)
+    assert c.wall(3.4) == pytest.approx(3.36, abs=0.05)
+    for _ in range(500):  # a closed loop: requests all alike; the burst forgotten, but the
+        c.observe(0.6, 0.9)  # slope stays near its prior, not fitted to one point's noise
+    assert c.slope == pytest.approx(1.0, abs=0.1) and c.wall(0.6) == pytest.approx(0.9, abs=0.01)
+    for _ in range(100):
+        c.observe(1.0, 1e6)
+        c.observe(2.0, 0.0)
+    assert c.slope == 1.0 / MAX_SLOPE and c.delay_s <= 10.0  # bounded
 
 
 def test_the_forecast_is_the_tightest_of_the_cpu_and_the_pools() -> None:
@@ -57,8 +71,9 @@ def test_a_request_behind_a_queue_is_done_after_the_bound_and_its_own_chain() ->
     own = {"detection": 0.2, "forward": 0.2}  # its chain: 0.2 + 0.2 / 2 cores
     assert f.until(ahead, own) == pytest.approx((6.4 / 2) + 0.3)
     assert f.until({}, own) == pytest.approx(0.3)  # nothing ahead: its chain alone
-    f.seed_calibration(2.0)
-    assert f.seconds(ahead, own) == pytest.approx(2.0 * 3.5)
+    for ideal in (1.0, 5.0):
+        f.calibration.observe(ideal, 2.0 * ideal)
+    assert f.seconds(ahead, own) == pytest.approx(2.0 * 3.5, rel=0.05)
 
 
 def test_the_stage_clock_counts_this_threads_cpu_by_stage() -> None:
@@ -75,3 +90,12 @@ def test_the_stage_clock_counts_this_threads_cpu_by_stage() -> None:
     assert 0.02 <= cpu < 0.05 and wall >= cpu + 0.05  # the sleep: wall, not CPU
     with pytest.raises(ValueError, match="not a cost stage"):
         StageClock().mark("queue")
+
+
+def test_a_fresh_calibration_follows_the_warm_up_until_requests_tell_otherwise() -> None:
+    c = Calibration()
+    c.seed([(0.5, 0.75), (1.0, 1.5)])  # the warm-up ran 1.5 s an ideal second
+    assert c.seed_ratio == pytest.approx(1.5) and c.wall(4.0) == pytest.approx(6.0, rel=0.05)
+    for _ in range(300):  # a closed loop of requests all alike, at 0.3 s over the ideal
+        c.observe(0.6, 0.9)
+    assert c.slope == pytest.approx(1.0, abs=0.05)  # the prior has given way to 1
