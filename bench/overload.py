@@ -233,8 +233,9 @@ def metric(text: str, pattern: str) -> float:
 
 def forecast_error(after: str, before: str) -> dict[str, float]:
     """Per stage, the CPU seconds measured over those forecast, in the burst (between two
-    scrapes of /metrics)."""
+    scrapes of /metrics); ``all``: over the stages together."""
     out = {}
+    sums = [0.0, 0.0]
     for stage in STAGES:
         def delta(name: str, stage: str = stage) -> float:
             pattern = rf'{name}\{{stage="{stage}"\}}'
@@ -243,6 +244,10 @@ def forecast_error(after: str, before: str) -> dict[str, float]:
         planned = delta("uhmr_forecast_seconds_total")
         if planned > 0:
             out[stage] = delta("uhmr_measured_seconds_total") / planned
+            sums[0] += delta("uhmr_measured_seconds_total")
+            sums[1] += planned
+    if sums[1] > 0:
+        out["all"] = sums[0] / sums[1]
     return out
 
 

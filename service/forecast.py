@@ -31,7 +31,8 @@ forecast: a line, ``slope x ideal + delay``, fitted by least squares to the (ide
 forecast, wall seconds taken) of the planned requests, from their plan to their last stage
 (`service.admission`), forgetting over `MEMORY_REQUESTS` requests, its slope drawn towards 1
 (`SLOPE_PRIOR_S2`: a closed loop's requests, all behind about the same queue, do not tell a
-slope), seeded by the warm-up's loaded runs: their points, and their ratio as the slope's
+slope; on the mixed path its cheap and dear requests took the same wall, and at a weight of
+1 s^2 the slope fell to 0.65 and the next 50-burst missed 8 deadlines), seeded by the warm-up's loaded runs: their points, and their ratio as the slope's
 prior, which gives way to 1 over the first `MEMORY_REQUESTS` requests (a fresh server's
 first burst is forecast as the warm-up ran; on this machine a burst's stages then took
 1.2-2x the CPU the warm-up measured, and a prior of 1 let 5-11 of a 200-burst miss). The
@@ -61,7 +62,7 @@ PREPARE_STAGES: frozenset[CostStage] = frozenset({"decoding", "detection", "mesh
 LOOP_STAGES: frozenset[CostStage] = frozenset({"receiving"})  # on the event loop
 SMOOTHING = 0.2  # weight of a new measurement in a moving average
 MEMORY_REQUESTS = 50.0  # the calibration forgets over this many planned requests
-SLOPE_PRIOR_S2 = 1.0  # the weight (ideal seconds squared) of the calibration's slope prior, 1
+SLOPE_PRIOR_S2 = 10.0  # the weight (ideal seconds squared) of the slope prior
 MAX_SLOPE = 8.0  # the slope stays within [1/8, 8]
 MAX_DELAY_S = 10.0  # and the fixed delay within [0, 10] s
 

@@ -30,8 +30,9 @@ def test_a_pool_is_bounded_by_its_parallelism_and_the_rest_is_the_calibrations()
     f = Forecast(cores=2, prepare_threads=1)
     f.costs.observe("detection", 1.0, 1, wall_s=1.5)  # its thread waited for a core
     assert f.seconds({"detection": 1.0}, {}) == pytest.approx(1.0)  # one thread, one core
-    for ideal in (0.5, 1.0, 2.0, 3.0):  # each took 1.5 s a second and 0.3 s more
-        f.calibration.observe(ideal, 1.5 * ideal + 0.3)
+    for _ in range(10):
+        for ideal in (0.5, 1.0, 2.0, 3.0):  # each took 1.5 s a second and 0.3 s more
+            f.calibration.observe(ideal, 1.5 * ideal + 0.3)
     assert f.seconds({"detection": 1.0}, {}) == pytest.approx(1.8, rel=0.1)
     assert f.serial({"detection": 1.0}) == pytest.approx(1.0)  # the ideal, uncalibrated
 
@@ -50,6 +51,10 @@ def test_the_calibration_is_a_line_through_what_requests_took() -> None:
     for _ in range(500):  # a closed loop: requests all alike; the burst forgotten, but the
         c.observe(0.6, 0.9)  # slope stays near its prior, not fitted to one point's noise
     assert c.slope == pytest.approx(1.0, abs=0.1) and c.wall(0.6) == pytest.approx(0.9, abs=0.01)
+    for _ in range(100):  # a mixed closed loop: cheap and dear requests behind the same queue
+        c.observe(0.5, 0.7)  # take the same wall: their spread of ideals is not a slope (at a
+        c.observe(0.8, 0.7)  # prior's weight of 1 s^2 the slope came out 0.47; a burst missed)
+    assert c.slope > 0.85
     for _ in range(100):
         c.observe(1.0, 1e6)
         c.observe(2.0, 0.0)
