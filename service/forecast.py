@@ -29,21 +29,20 @@ the bound plus the request's own chain, `Forecast.serial`; a request with nothin
 chain alone). That ideal time through the forecast's calibration (`Calibration`) is the
 forecast: a line, ``slope x ideal + delay``, fitted by least squares to the (ideal seconds
 forecast, wall seconds taken) of the planned requests, from their plan to their last stage
-(`service.admission`), forgetting over `MEMORY_REQUESTS` requests, its slope drawn towards 1
-(`SLOPE_PRIOR_S2`: a closed loop's requests, all behind about the same queue, do not tell a
-slope; on the mixed path its cheap and dear requests took the same wall, and at a weight of
-1 s^2 the slope fell to 0.65 and the next 50-burst missed 8 deadlines), seeded by the warm-up's loaded runs: their points, and their ratio as the slope's
-prior, which gives way to 1 over the first `MEMORY_REQUESTS` requests (a fresh server's
-first burst is forecast as the warm-up ran; on this machine a burst's stages then took
-1.2-2x the CPU the warm-up measured, and a prior of 1 let 5-11 of a 200-burst miss). The
-line holds what the ideal times leave out, whatever its cause: the event loop receiving and
-parsing bodies, the batcher's wait, the GIL, a client or another process on the same cores;
-its delay is what every request pays
-whatever is ahead of it. Logged on the default path (AMD EPYC, bench/results/overload.md), the
-requests of a closed loop (0.6-0.9 ideal s) and of two 200-bursts (0.2-3.4 ideal s) took
-about 0.92-0.95 s per ideal second plus 0.26-0.36 s, a line through both; a ratio, the
-calibration before, learnt 1.3-1.4 from the closed loop, and so forecast the burst's last
-admitted requests 30-40% too long.
+(`service.admission`), forgetting over `MEMORY_REQUESTS` requests. Its slope is drawn towards a
+prior at the weight `SLOPE_PRIOR_S2`: a closed loop's requests, all behind about the same
+queue, do not tell a slope (on the mixed path its cheap and dear requests took the same wall,
+and at a weight of 1 s^2 the slope fell to 0.65 and the next 50-burst missed 8 deadlines). The
+prior is the warm-up's ratio of wall to ideal seconds, giving way to 1 over the first
+`MEMORY_REQUESTS` requests, and the warm-up's loaded runs are the line's first points: a fresh
+server's first burst is forecast as the warm-up ran (with a prior of 1 from the start, 5-11 of
+a cold 200-burst missed). The line holds what the ideal times leave out, whatever its cause:
+the event loop receiving and parsing bodies, the batcher's wait, the GIL, a client or another
+process on the same cores; its delay is what every request pays whatever is ahead of it. Logged
+on the default path (AMD EPYC, bench/results/overload.md), the requests of a closed loop
+(0.6-0.9 ideal s) and of two 200-bursts (0.2-3.4 ideal s) took about 0.92-0.95 s per ideal
+second plus 0.26-0.36 s, a line through both; a ratio, the calibration before, learnt 1.3-1.4
+from the closed loop, and so forecast the burst's last admitted requests 30-40% too long.
 Admission compares the forecast with the request's remaining time (`service.admission`).
 """
 
