@@ -195,8 +195,9 @@ class Calibration:
         """The warm-up's loaded runs, (ideal, wall) seconds: points, and the slope's prior."""
         for ideal_s, wall_s in runs:
             self.observe(ideal_s, wall_s)
-        if runs:
-            self.seed_ratio = sum(w / i for i, w in runs if i > 0) / len(runs)
+        ratios = [wall_s / ideal_s for ideal_s, wall_s in runs if ideal_s > 0]
+        if ratios:
+            self.seed_ratio = sum(ratios) / len(ratios)
         self.seen = 0
 
     def observe(self, ideal_s: float, wall_s: float) -> None:
