@@ -222,13 +222,16 @@ class Calibration:
     @property
     def delay_s(self) -> float:
         """The wall seconds a request takes beyond its slope x ideal seconds (0 before any)."""
+        return self._delay(self.slope)
+
+    def _delay(self, slope: float) -> float:
         if self._n <= 0:
             return 0.0
-        delay = (self._y - self.slope * self._x) / self._n
-        return min(MAX_DELAY_S, max(0.0, delay))
+        return min(MAX_DELAY_S, max(0.0, (self._y - slope * self._x) / self._n))
 
     def wall(self, ideal_s: float) -> float:
-        return self.slope * ideal_s + self.delay_s
+        slope = self.slope  # fitted once for both terms
+        return slope * ideal_s + self._delay(slope)
 
 
 @dataclass
