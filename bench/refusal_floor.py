@@ -20,12 +20,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.overload import Body, bodies, burst  # noqa: E402
+from bench.overload import Body, Row, bodies, burst  # noqa: E402
 from bench.serve_load import free_port, machine, render_pool  # noqa: E402
 
 PLAIN = '''
@@ -77,12 +75,11 @@ def bursts(label: str, cmd: list[str], port: int, cwd: Path, sizes: list[int],
         wait_for_port(port, proc)
         for size in sizes:
             outcomes, wall = asyncio.run(burst(port, requests, size))
-            refused = [o for o in outcomes if o.status == 429]
-            lat = [o.latency_s for o in refused]
-            sent = [o.latency_s - o.connect_s for o in refused]
-            rows.append(f"| {label} | {size} | {len(refused)} | "
-                        f"{1000 * np.percentile(lat, 99):.0f} | "
-                        f"{1000 * np.percentile(sent, 99):.0f} | {wall:.2f} |")
+            row = Row(label, size, 0.0, 0.0, outcomes, wall)  # overload.py's percentiles
+            p99, p99_sent = row.p(429, 99), row.p(429, 99, sent=True)
+            rows.append(f"| {label} | {size} | {row.count(429)} | "
+                        + (f"{1000 * p99:.0f} | {1000 * p99_sent:.0f}" if p99 is not None
+                           and p99_sent is not None else "- | -") + f" | {wall:.2f} |")
             print(rows[-1], flush=True)
             time.sleep(1.0)
     finally:
